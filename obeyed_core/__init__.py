@@ -1,0 +1,3 @@
+"""OBEYED-VLA perception grounding: segment, let a VLM pick the task objects, hand the policy masked depth."""
+
+__version__ = "0.1.0"

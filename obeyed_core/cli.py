@@ -1,0 +1,296 @@
+"""`obeyed …`: the command line. Each subcommand imports what it needs, so `obeyed --help` stays fast.
+
+Contracts other tools rely on (issue 2 §3, issue 3 §9): a command that reports a result prints one JSON
+object as its last stdout line; progress bars and tables go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def _json_line(obj: dict[str, Any]) -> None:
+    sys.stdout.flush()
+    print(json.dumps(obj), flush=True)
+
+
+def _stderr_console():  # noqa: ANN202 - rich is imported lazily
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+# --- doctor -------------------------------------------------------------------------------------------
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from obeyed_core.doctor import print_report, run_checks
+
+    return print_report(run_checks(with_sim=not args.no_sim))
+
+
+# --- sim ----------------------------------------------------------------------------------------------
+def _world(args: argparse.Namespace):  # noqa: ANN202
+    from obeyed_core.sim.world import SimWorld, WorldConfig
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    return SimWorld(WorldConfig(width=w, height=h, shader=args.shader))
+
+
+def _scenario(args: argparse.Namespace, seed: int):  # noqa: ANN202
+    from obeyed_core.sim.scenarios import sample_scenario
+
+    return sample_scenario(args.scenario, k=args.k, background=args.background, seed=seed)
+
+
+def cmd_sim_render(args: argparse.Namespace) -> int:
+    from obeyed_core.sim.scene_io import save_render
+
+    scenario = _scenario(args, args.seed)
+    world = _world(args)
+    world.reset(scenario)
+    out = save_render(world, scenario, Path(args.out))
+    print(f"wrote {out}: {scenario.instruction!r} (target: {scenario.target})", file=sys.stderr)
+    return 0
+
+
+def cmd_sim_demo(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from obeyed_core.sim.episode import run_episode, wilson_interval
+
+    world = _world(args)
+    policy = _make_sim_policy(args)
+    recorder_factory = _recorder_factory(args) if args.record else None
+    successes = 0
+    results = []
+    bar = tqdm(range(args.episodes), desc=f"{args.scenario} k={args.k}", file=sys.stderr, unit="ep")
+    for i in bar:
+        scenario = _scenario(args, args.seed + i)
+        recorder = recorder_factory(scenario, i) if recorder_factory else None
+        result = run_episode(world, scenario, policy, max_steps=args.max_steps,
+                             on_step=recorder.on_step if recorder else None)
+        if recorder:
+            recorder.close(result)
+        ok = result.success
+        successes += int(ok)
+        results.append(result)
+        bar.set_postfix(success=f"{successes}/{i + 1}")
+        tqdm.write(f"episode {i} seed {args.seed + i}: {'success' if ok else 'failure'}"
+                   f"{' (abstained)' if result.abstained else ''} steps={result.steps} target={result.target}"
+                   f"{' ' + result.reason if result.reason else ''}", file=sys.stdout)
+    lo, hi = wilson_interval(successes, args.episodes)
+    _json_line({"scenario": args.scenario, "k": args.k, "episodes": args.episodes, "successes": successes,
+                "success_rate": successes / max(args.episodes, 1), "ci95": [lo, hi]})
+    return 0
+
+
+def _make_sim_policy(args: argparse.Namespace):  # noqa: ANN202
+    from obeyed_core.sim.expert import ScriptedExpert
+
+    if args.policy == "expert":
+        return ScriptedExpert()
+    from obeyed_core.policy.sim import make_sim_policy
+
+    return make_sim_policy(args.policy, vlm=args.vlm, segmenter=args.segmenter)
+
+
+def _recorder_factory(args: argparse.Namespace):  # noqa: ANN202
+    from obeyed_core.record.episodes import EpisodeRecording
+
+    out = Path(args.record)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def make(scenario, index: int) -> EpisodeRecording:  # noqa: ANN001
+        return EpisodeRecording.for_scenario(out, scenario, policy=args.policy, index=index)
+
+    return make
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    from obeyed_core.sim.bench import bench_sim, print_sim_table
+
+    sizes = [tuple(int(x) for x in s.lower().split("x")) for s in args.sizes.split(",")]
+    res = bench_sim(sizes=sizes, n=args.n, shader=args.shader)
+    print_sim_table(res, _stderr_console())
+    _json_line(res)
+    return 0
+
+
+# --- grounding ----------------------------------------------------------------------------------------
+def _grounder_config(args: argparse.Namespace):  # noqa: ANN202
+    from obeyed_core.pipeline import GrounderConfig
+
+    return GrounderConfig(mode=args.mode, crossview=args.crossview, language=args.language,
+                          gated=not getattr(args, "ungated", False))
+
+
+def _add_grounder_args(p: argparse.ArgumentParser, *, crossview: str = "vlm") -> None:
+    p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
+    p.add_argument("--segmenter", default="sim", help="sim | tabletop | yolo:PATH")
+    p.add_argument("--depth", default="sim", help="sim | sensor | depth-anything:PATH")
+    p.add_argument("--mode", default="full", choices=["full", "single-stage", "rgb-only", "single-stage-rgb", "none"])
+    p.add_argument("--crossview", default=crossview, choices=["vlm", "geometric"])
+    p.add_argument("--language", default="vlm", choices=["vlm", "rules"],
+                   help="instruction parsing by the VLM or by the rule parser for the paper's templates")
+
+
+def cmd_ground(args: argparse.Namespace) -> int:
+    from obeyed_core.io import write_grounding
+    from obeyed_core.pipeline import PerceptionGrounder
+    from obeyed_core.sim.scene_io import load_render
+
+    obs, scene = load_render(Path(args.scene))
+    instruction = args.instruction or scene.get("instruction") or ""
+    if not instruction:
+        raise ValueError("no --instruction given and the scene folder has none")
+    grounder = PerceptionGrounder(segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
+                                  config=_grounder_config(args))
+    try:
+        obs.instruction = instruction
+        g = grounder.start(instruction, obs)
+        out = write_grounding(Path(args.out), obs, g, raw=grounder.raw)
+    finally:
+        grounder.close()
+    print(f"wrote {out} ({g.vlm_label}): names={g.names} rejected={g.rejected} {g.reason}", file=sys.stderr)
+    return 0
+
+
+def cmd_eval_grounding(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from obeyed_core.eval.grounding import evaluate
+    from obeyed_core.sim.scenarios import sample_scenario
+
+    world = _world(args)
+    scenarios = [sample_scenario(args.scenario, k=args.k, background=args.background, seed=args.seed + i)
+                 for i in range(args.episodes)]
+    bar = tqdm(total=len(scenarios), desc=f"eval grounding {args.scenario}", file=sys.stderr, unit="ep")
+
+    def progress(ep) -> None:  # noqa: ANN001
+        bar.update(1)
+        med = float(sorted(ep.wrist_ious)[len(ep.wrist_ious) // 2]) if ep.wrist_ious else float("nan")
+        tqdm.write(f"seed {ep.seed}: target={ep.target} base_correct={ep.base_correct} rejected={ep.rejected} "
+                   f"wrist_iou_median={med:.3f} over {len(ep.wrist_ious)} frames vlm_calls={ep.vlm_calls}")
+
+    report = evaluate(world, scenarios, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
+                      config=_grounder_config(args), max_steps=args.max_steps, progress=progress)
+    bar.close()
+    summary = report.summary()
+    summary["vlm"] = "sim oracle" if args.vlm == "oracle" else args.vlm
+    _json_line(summary)
+    return 0
+
+
+def cmd_bench_grounding(args: argparse.Namespace) -> int:
+    from obeyed_core.eval.runtime import bench_grounding, print_grounding_table
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    res = bench_grounding(cycles=args.cycles, seed=args.seed, size=(w, h), crossview=args.crossview)
+    print_grounding_table(res, _stderr_console())
+    _json_line({k: res[k] for k in ("cycle_ms_median", "stages_ms", "vlm_calls_per_100_cycles")})
+    return 0
+
+
+def cmd_serve_grounding(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.grounding_service import create_service
+
+    app = create_service(segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
+                         config=_grounder_config(args))
+    print(f"grounding service on http://{args.host}:{args.port} (docs at /docs, VLM {args.vlm})", file=sys.stderr)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    return 0
+
+
+# --- parser -------------------------------------------------------------------------------------------
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True,
+                   choices=["distractors", "absent", "spatial", "unseen", "background"])
+    p.add_argument("--k", type=int, default=None, help="distractor count (distractors: 0, 1, 4, 7)")
+    p.add_argument("--background", default=None,
+                   help="background: tablecloth, backdrop, papers, tablecloth+backdrop")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="720x540", help="camera resolution WxH (default 720x540)")
+    p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="obeyed", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("doctor", help="check the Vulkan device, the sim, the browser and the optional extras")
+    p.add_argument("--no-sim", action="store_true", help="skip building a sim world")
+    p.set_defaults(func=cmd_doctor)
+
+    sim = sub.add_parser("sim", help="the SAPIEN UR10e tabletop world").add_subparsers(dest="sim", required=True)
+    p = sim.add_parser("render", help="render one scenario's base and wrist frames to a folder")
+    _add_scenario_args(p)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_sim_render)
+    p = sim.add_parser("demo", help="run a policy (the scripted expert by default) over seeded episodes")
+    _add_scenario_args(p)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--policy", default="expert", help="expert | grounded-geometric")
+    p.add_argument("--vlm", default="oracle")
+    p.add_argument("--segmenter", default="sim")
+    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--record", default=None, help="folder to record each episode into as MCAP")
+    p.set_defaults(func=cmd_sim_demo)
+
+    bench = sub.add_parser("bench", help="benchmarks that print a table of medians").add_subparsers(
+        dest="bench", required=True)
+    p = bench.add_parser("sim", help="physics step and two-camera render time")
+    p.add_argument("--sizes", default="720x540,360x270")
+    p.add_argument("--n", type=int, default=30)
+    p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
+    p.set_defaults(func=cmd_bench_sim)
+
+    p = sub.add_parser("ground", help="ground one scene folder written by `obeyed sim render`")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--instruction", default=None, help="default: the scene's own instruction")
+    p.add_argument("--out", required=True)
+    _add_grounder_args(p)
+    p.set_defaults(func=cmd_ground)
+
+    ev = sub.add_parser("eval", help="evaluations against the sim's ground truth").add_subparsers(
+        dest="eval", required=True)
+    p = ev.add_parser("grounding", help="grounding quality over whole expert rollouts")
+    _add_scenario_args(p)
+    _add_grounder_args(p)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--max-steps", type=int, default=300)
+    p.set_defaults(func=cmd_eval_grounding)
+
+    p = bench.add_parser("grounding", help="per-stage grounding cycle time; VLM calls gated vs ungated")
+    p.add_argument("--cycles", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="720x540")
+    p.add_argument("--crossview", default="geometric", choices=["vlm", "geometric"])
+    p.set_defaults(func=cmd_bench_grounding)
+
+    serve = sub.add_parser("serve", help="HTTP services").add_subparsers(dest="serve", required=True)
+    p = serve.add_parser("grounding", help="the grounding module as an HTTP service (OpenAPI at /docs)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8090)
+    _add_grounder_args(p)
+    p.set_defaults(func=cmd_serve_grounding, segmenter="tabletop", depth="sensor")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"obeyed: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""The policy protocol and the registry that turns a `--policy` string into a policy.
+
+A policy is what sits after the grounding module in DESIGN.md's data flow: each control cycle it gets
+the grounded observation (what a VLA may see) and the raw observation (proprioception; simulator
+policies that are honest about it read only `q` and the camera calibration), and returns the next
+7-d joint + gripper target. Backends are chosen by a string, like every other stage:
+`openpi:HOST:PORT`, `expert`, `grounded-geometric`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from obeyed_core.types import GroundedObservation, Observation
+
+#: Length of an action (REFERENCE §1): six absolute joint targets (rad) + a binary gripper (1 = closed).
+ACTION_DIM = 7
+
+
+class PolicyError(RuntimeError):
+    """Base class of the errors a policy backend raises (server failures, bad replies, lost connections)."""
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A closed-loop controller: `reset` once per episode, then `act` once per control cycle.
+
+    Attributes:
+        name: Shown to users and written to recordings, e.g. "openpi:gpu-box:8000".
+        done: True once the policy will not move any more this episode (finished, or abstained because
+            grounding rejected the instruction). Runners stop the episode when it turns True.
+        info: Diagnostics of the last `act` (server timing, round-trip ms, chunk position, ...), recorded
+            beside each step. Plain JSON-able values only.
+    """
+
+    name: str
+    done: bool
+    info: dict[str, Any]
+
+    def reset(self, instruction: str) -> None:
+        """Start a new episode for `instruction`; forget any queued actions."""
+        ...
+
+    def act(self, grounded: GroundedObservation, obs: Observation) -> np.ndarray:
+        """Return the next target, shape (7,) float64: six joint angles (rad) + gripper (0 open, 1 closed)."""
+        ...
+
+
+class PolicyFactory(Protocol):
+    """Builds a policy from the part of the spec after `prefix:` ("" when there is none) plus options."""
+
+    def __call__(self, arg: str, /, **options: Any) -> Policy: ...
+
+
+def _make_openpi(arg: str, /, **options: Any) -> Policy:
+    # Imported here so that `import obeyed_core.policy` stays cheap and needs no websockets.
+    from obeyed_core.policy.openpi import OpenpiPolicy
+
+    return OpenpiPolicy.from_spec(f"openpi:{arg}", **options)
+
+
+_REGISTRY: dict[str, PolicyFactory] = {"openpi": _make_openpi}
+
+
+def register_policy(prefix: str, factory: PolicyFactory | Callable[..., Policy], *, replace: bool = False) -> None:
+    """Make `make_policy(f"{prefix}:...")` (or just `prefix`) call `factory`.
+
+    Registering the same factory twice is a no-op, so modules may register at import time; a different
+    factory under a taken prefix is an error unless `replace=True`, so two backends never shadow each other
+    silently.
+    """
+    if not prefix or ":" in prefix or prefix != prefix.strip():
+        raise ValueError(f"policy prefix must be a non-empty word without ':' or spaces, got {prefix!r}")
+    known = _REGISTRY.get(prefix)
+    if known is not None and known is not factory and not replace:
+        raise ValueError(f"policy prefix {prefix!r} is already registered (pass replace=True to override)")
+    _REGISTRY[prefix] = factory  # type: ignore[assignment]
+
+
+def registered_policies() -> list[str]:
+    """The prefixes `make_policy` accepts, sorted."""
+    return sorted(_REGISTRY)
+
+
+def split_spec(spec: str) -> tuple[str, str]:
+    """`"openpi:host:8000"` -> `("openpi", "host:8000")`; `"expert"` -> `("expert", "")`."""
+    prefix, _, arg = spec.strip().partition(":")
+    return prefix, arg
+
+
+def make_policy(spec: str, **options: Any) -> Policy:
+    """Build the policy a `--policy` string names; `options` go to the backend's factory.
+
+    Raises:
+        ValueError: unknown prefix (the message lists the known ones) or a malformed spec.
+    """
+    prefix, arg = split_spec(spec)
+    factory = _REGISTRY.get(prefix)
+    if factory is None:
+        raise ValueError(f"unknown policy {spec!r}: expected one of {', '.join(registered_policies())} "
+                         f"(e.g. 'openpi:HOST:PORT')")
+    policy = factory(arg, **options)
+    if not isinstance(policy, Policy):
+        raise TypeError(f"policy factory for {prefix!r} returned {type(policy).__name__}, which is not a Policy")
+    return policy

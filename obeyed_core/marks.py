@@ -1,0 +1,189 @@
+"""Set-of-mark overlays and masked reference crops: the visual prompts the VLM reads (paper section IV).
+
+Conventions (REFERENCE §3): a number from 1 inside every proposal mask, placed at the maximum of the
+distance transform of the 1-px zero-padded mask so it lands inside concave shapes and away from image
+borders; a 2-px inner outline (mask minus its erosion) and a light fill (alpha 0.15) in the mask colour;
+white bold text on a dark box (alpha 0.8); a tab10 + tab20-light palette indexed by mark number, so a
+mark keeps its colour from frame to frame. All work is done inside each mask's bounding box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from obeyed_core.types import Proposals
+
+#: matplotlib's tab10, then the light halves of tab20 (RGB).
+PALETTE: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+    (174, 199, 232), (255, 187, 120), (152, 223, 138), (255, 152, 150), (197, 176, 213),
+    (196, 156, 148), (247, 182, 210), (199, 199, 199), (219, 219, 141), (158, 218, 229),
+)  # fmt: skip
+
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+@dataclass(frozen=True)
+class MarkStyle:
+    """Drawing parameters; the defaults follow microsoft/SoM and the authors' code (REFERENCE §3)."""
+
+    fill_alpha: float = 0.15
+    outline_px: int = 2
+    box_alpha: float = 0.8
+    highlight_fill_alpha: float = 0.35
+    highlight_outline_px: int = 4
+
+
+def mark_color(mark: int) -> tuple[int, int, int]:
+    """RGB colour of a 1-based mark number."""
+    return PALETTE[(mark - 1) % len(PALETTE)]
+
+
+def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1), exclusive ends, of a boolean mask; None when empty."""
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+    return None if w == 0 or h == 0 else (x, y, x + w, y + h)
+
+
+def _label_position(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> tuple[int, int] | None:
+    box = box or _bbox(mask)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    crop = cv2.copyMakeBorder(
+        np.ascontiguousarray(mask[y0:y1, x0:x1]).view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0
+    )
+    dist = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_5)
+    # Long shapes have a ridge of equal maxima: take the ridge point nearest the mask's centroid.
+    ys, xs = np.nonzero(dist >= dist.max() - 0.5)
+    mom = cv2.moments(crop, binaryImage=True)
+    k = int(np.argmin((xs - mom["m10"] / mom["m00"]) ** 2 + (ys - mom["m01"] / mom["m00"]) ** 2))
+    return int(x0 + xs[k] - 1), int(y0 + ys[k] - 1)
+
+
+def label_positions(proposals: Proposals) -> list[tuple[int, int] | None]:
+    """(x, y) pixel where each proposal's number is drawn (None for an empty mask), in mark order."""
+    return [_label_position(m) for m in proposals.masks.astype(bool, copy=False)]
+
+
+def _text_metrics(height: int, width: int) -> tuple[float, int]:
+    """Font scale and thickness that read the same at any image size (0.6 / 2 px at 540 rows)."""
+    s = min(height, width) / 540.0
+    return max(0.35, 0.6 * s), max(1, round(2 * s))
+
+
+def _draw_label(
+    out: np.ndarray,
+    text: str,
+    center: tuple[int, int],
+    *,
+    scale: float,
+    thickness: int,
+    box_color: tuple[int, int, int],
+    box_alpha: float,
+) -> None:
+    """A text label centred on `center` on a translucent box, kept inside the image."""
+    h, w = out.shape[:2]
+    (tw, th), base = cv2.getTextSize(text, FONT, scale, thickness)
+    pad = max(2, thickness + 1)
+    bw, bh = tw + 2 * pad, th + base + 2 * pad
+    x0 = int(np.clip(center[0] - bw // 2, 0, max(0, w - bw)))
+    y0 = int(np.clip(center[1] - bh // 2, 0, max(0, h - bh)))
+    x1, y1 = min(w, x0 + bw), min(h, y0 + bh)
+    roi = out[y0:y1, x0:x1]
+    color = np.array(box_color, np.float32)
+    roi[:] = (roi.astype(np.float32) * (1.0 - box_alpha) + color * box_alpha).astype(np.uint8)
+    cv2.putText(out, text, (x0 + pad, y0 + pad + th), FONT, scale, (255, 255, 255), thickness, cv2.LINE_AA)
+
+
+def draw_marks(
+    rgb: np.ndarray,
+    proposals: Proposals,
+    *,
+    highlight: dict[int, str] | None = None,
+    style: MarkStyle | None = None,
+) -> np.ndarray:
+    """Set-of-mark overlay: every proposal numbered from 1; `highlight` (mark -> name) emphasised and named.
+
+    The highlighted marks (the studio's "VLM selection" layer) get a thicker outline, a stronger fill and
+    a "<mark>: <name>" label on a box in the mask colour, drawn last so they stay on top.
+    """
+    st = style or MarkStyle()
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"draw_marks: expected H x W x 3 uint8, got {rgb.shape} {rgb.dtype}")
+    if len(proposals) and proposals.masks.shape[1:] != rgb.shape[:2]:
+        raise ValueError(f"draw_marks: masks {proposals.masks.shape[1:]} do not match image {rgb.shape[:2]}")
+    hl = highlight or {}
+    out = rgb.copy()
+    h, w = out.shape[:2]
+    scale, thickness = _text_metrics(h, w)
+    kern = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * st.outline_px + 1,) * 2)
+    kern_hl = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * st.highlight_outline_px + 1,) * 2)
+
+    items: list[tuple[int, tuple[int, int, int, int], np.ndarray]] = []
+    for i, mask in enumerate(proposals.masks.astype(bool, copy=False)):
+        box = _bbox(mask)
+        if box is not None:
+            items.append((i + 1, box, mask))
+    # Normal marks first, highlighted ones on top.
+    items.sort(key=lambda it: it[0] in hl)
+
+    grow = st.highlight_outline_px + 1
+    for mark, box, mask in items:
+        emph = mark in hl
+        alpha = st.highlight_fill_alpha if emph else st.fill_alpha
+        # Grow the box so the erosion sees the mask's edge; crop edges then coincide only with image edges.
+        x0, y0, x1, y1 = (
+            max(0, box[0] - grow),
+            max(0, box[1] - grow),
+            min(w, box[2] + grow),
+            min(h, box[3] + grow),
+        )
+        m = mask[y0:y1, x0:x1]
+        roi = out[y0:y1, x0:x1]
+        solid = np.empty_like(roi)
+        solid[:] = mark_color(mark)
+        # Blend the whole box in C, then keep the blend only on mask pixels (no per-pixel fancy indexing).
+        m8 = m.view(np.uint8)
+        cv2.copyTo(cv2.addWeighted(roi, 1.0 - alpha, solid, alpha, 0.0), m8, roi)
+        # Inner outline = mask minus its erosion; the border is treated as inside so masks cut by the image
+        # edge get no outline along it (the edge is not the object's boundary).
+        inner = cv2.erode(m8, kern_hl if emph else kern, borderType=cv2.BORDER_REPLICATE)
+        cv2.copyTo(solid, cv2.subtract(m8, inner), roi)
+
+    for mark, box, mask in items:
+        pos = _label_position(mask, box)
+        assert pos is not None  # items hold non-empty masks only
+        if mark in hl:
+            text, box_color, box_alpha = f"{mark}: {hl[mark]}", mark_color(mark), 0.9
+        else:
+            text, box_color, box_alpha = str(mark), (0, 0, 0), st.box_alpha
+        _draw_label(
+            out, text, pos, scale=scale, thickness=thickness, box_color=box_color, box_alpha=box_alpha
+        )
+    return out
+
+
+def masked_crop(
+    rgb: np.ndarray, mask: np.ndarray, *, pad: int = 8, background: tuple[int, int, int] = (0, 0, 0)
+) -> np.ndarray:
+    """Tight crop around `mask` (+ `pad` px, clipped to the image) with every pixel outside the mask set to `background`.
+
+    This is the paper's object-centric reference view for cross-view matching: the mask is applied inside
+    the crop, so neighbouring clutter in the bounding box does not leak into the reference.
+    """
+    if mask.shape != rgb.shape[:2]:
+        raise ValueError(f"masked_crop: mask {mask.shape} does not match image {rgb.shape[:2]}")
+    box = _bbox(mask.astype(bool))
+    if box is None:
+        raise ValueError("masked_crop: empty mask")
+    h, w = mask.shape
+    x0, y0 = max(0, box[0] - pad), max(0, box[1] - pad)
+    x1, y1 = min(w, box[2] + pad), min(h, box[3] + pad)
+    crop = rgb[y0:y1, x0:x1].copy()
+    crop[~mask[y0:y1, x0:x1].astype(bool)] = np.asarray(background, dtype=rgb.dtype)
+    return crop

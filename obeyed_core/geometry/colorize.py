@@ -17,24 +17,61 @@ GroundingMode = Literal["depth", "rgb"]
 DEFAULT_RANGE_M: tuple[float, float] = (0.0, 2.0)
 
 
-def colorize_depth(
-    depth: np.ndarray, *, metric: bool = True, range_m: tuple[float, float] = DEFAULT_RANGE_M
-) -> np.ndarray:
-    """H x W x 3 uint8 RGB: TURBO with near = red, far = blue; invalid depth is black."""
+def _turbo_lut() -> np.ndarray:
+    """256 x 3 uint8 RGB of OpenCV's TURBO, index 255 = warm end."""
+    bgr = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cv2.COLORMAP_TURBO)
+    return np.ascontiguousarray(bgr[:, 0, ::-1])
+
+
+TURBO_RGB = _turbo_lut()
+
+
+def depth_range(depth: np.ndarray, *, metric: bool, range_m: tuple[float, float]) -> tuple[float, float]:
+    """The colormap's (near, far) ends: fixed for metric depth, the frame's own min-max for relative depth."""
+    if metric:
+        return float(range_m[0]), float(range_m[1])
     d = np.asarray(depth, np.float32)
     valid = np.isfinite(d) & (d > 0)
-    if metric:
-        lo, hi = float(range_m[0]), float(range_m[1])
-    elif valid.any():
-        lo, hi = float(d[valid].min()), float(d[valid].max())
-    else:
-        lo, hi = 0.0, 1.0
+    if not valid.any():
+        return 0.0, 1.0
+    return float(d[valid].min()), float(d[valid].max())
+
+
+def colorize_depth(
+    depth: np.ndarray,
+    *,
+    metric: bool = True,
+    range_m: tuple[float, float] = DEFAULT_RANGE_M,
+    mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """H x W x 3 uint8 RGB: TURBO with near = red, far = blue; invalid depth is black.
+
+    With `mask`, only those pixels are coloured (the rest black): the same result as colorizing then
+    masking, without paying for the pixels the policy never sees. Relative depth is still stretched over
+    the whole frame.
+    """
+    d = np.asarray(depth, np.float32)
+    lo, hi = depth_range(d, metric=metric, range_m=range_m)
     span = hi - lo if hi > lo else 1.0
+    out = np.zeros((*d.shape, 3), np.uint8)
+    if mask is not None:
+        if mask.shape != d.shape:
+            raise ValueError(f"colorize_depth: mask {mask.shape} does not match depth {d.shape}")
+        idx = np.flatnonzero(mask)
+        vals = d.reshape(-1)[idx]
+    else:
+        idx, vals = None, d.reshape(-1)
+    valid = np.isfinite(vals) & (vals > 0)
     # Near = 255 (the warm end of TURBO); clip keeps out-of-range metric depth at the range ends.
-    gray = np.clip((hi - np.where(valid, d, hi)) * (255.0 / span), 0.0, 255.0).astype(np.uint8)
-    rgb = cv2.cvtColor(cv2.applyColorMap(gray, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
+    gray = np.clip((hi - np.where(valid, vals, hi)) * (255.0 / span), 0.0, 255.0).astype(np.uint8)
+    rgb = TURBO_RGB[gray]
     rgb[~valid] = 0
-    return rgb
+    flat = out.reshape(-1, 3)
+    if idx is None:
+        flat[:] = rgb
+    else:
+        flat[idx] = rgb
+    return out
 
 
 def mask_image(image: np.ndarray, keep_mask: np.ndarray) -> np.ndarray:
@@ -66,4 +103,4 @@ def grounded_image(
         raise ValueError(f"grounded_image: unknown mode '{mode}', expected 'depth' or 'rgb'")
     if depth is None:
         raise ValueError("grounded_image: depth mode needs a depth image")
-    return mask_image(colorize_depth(depth, metric=metric, range_m=range_m), keep_mask)
+    return colorize_depth(depth, metric=metric, range_m=range_m, mask=keep_mask.astype(bool))

@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import find_objects
 
-from obeyed_core.segment.base import drop_small_fragments
 from obeyed_core.types import CameraFrame, ProposalClass, Proposals
 
 ROBOT_LABEL = "robot_arm"
@@ -19,7 +19,7 @@ ROBOT_LABEL = "robot_arm"
 
 @dataclass
 class SimSegmenter:
-    """Proposals from `frame.seg` / `frame.seg_ids`; fragments under `min_area` pixels are dropped."""
+    """Proposals from `frame.seg` / `frame.seg_ids`; instances under `min_area` pixels in all are dropped."""
 
     min_area: int = 30
     name: str = "sim"
@@ -49,7 +49,6 @@ class SimSegmenter:
             lut[np.asarray(robot) - lo] = len(names) + 1
         group_of = lut[seg - lo]
 
-        masks: list[np.ndarray] = []
         classes: list[ProposalClass] = []
         labels: list[str | None] = []
         entries: list[tuple[int, str, ProposalClass]] = [
@@ -57,12 +56,19 @@ class SimSegmenter:
         ]
         if robot:
             entries.append((len(names) + 1, ROBOT_LABEL, "robot_arm"))
-        for g, label, cls in entries:
-            m = drop_small_fragments(group_of == g, self.min_area)
-            if m.any():
-                masks.append(m)
-                classes.append(cls)
-                labels.append(label)
-        if not masks:
+        # One pass each finds every group's area and bounding box; compares stay inside the box. Ground truth
+        # has no noise, so a proposal is dropped only when its whole area is under `min_area` (a sliver of
+        # an object that is otherwise visible still belongs to it).
+        area = np.bincount(group_of.reshape(-1), minlength=len(entries) + 1)
+        boxes = find_objects(group_of, max_label=len(entries))
+        kept = [(g, label, cls) for g, label, cls in entries
+                if boxes[g - 1] is not None and area[g] >= self.min_area]
+        if not kept:
             return Proposals.empty(frame.height, frame.width)
-        return Proposals(np.stack(masks), classes, np.ones(len(masks), np.float32), labels)
+        masks = np.zeros((len(kept), *seg.shape), bool)
+        for k, (g, label, cls) in enumerate(kept):
+            box = boxes[g - 1]
+            masks[(k, *box)] = group_of[box] == g
+            classes.append(cls)
+            labels.append(label)
+        return Proposals(masks, classes, np.ones(len(kept), np.float32), labels)

@@ -51,7 +51,7 @@ def _sim_seg() -> np.ndarray:
     seg[40:60, 0:30] = 11
     seg[60:70, 10:20] = 20
     seg[30:80, 60:80] = 30
-    seg[100:102, 60:70] = 30  # a 20-px fragment of the bottle, below min_area
+    seg[100:102, 60:70] = 30  # a 20-px sliver of the bottle: still the bottle (ground truth has no noise)
     seg[30:50, 100:120] = 31
     seg[90:94, 120:125] = 32  # 20 px in total
     seg[80:110, 130:160] = 40
@@ -66,9 +66,7 @@ def test_sim_proposals_merge_the_robot_and_sort_objects_by_name() -> None:
     assert (p.scores == 1.0).all()
     np.testing.assert_array_equal(p.masks[3], np.isin(seg, [10, 11, 20]))  # arm + gripper, one proposal
     np.testing.assert_array_equal(p.masks[1], seg == 40)
-    bottle = seg == 30
-    bottle[100:102] = False  # the fragment is dropped, the body kept
-    np.testing.assert_array_equal(p.masks[2], bottle)
+    np.testing.assert_array_equal(p.masks[2], seg == 30)  # body and sliver: one object
     assert not p.masks.any(axis=0)[seg == 1].any()  # no table pixel in any proposal
 
 

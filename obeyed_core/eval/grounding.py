@@ -1,0 +1,122 @@
+"""Grounding evaluated against the sim's ground truth, over whole expert rollouts (issue 3 §9).
+
+The expert drives the robot from ground truth, so the rollout is the same whatever the grounder picks;
+the grounder only watches. That isolates grounding quality from policy quality.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
+
+#: A target counts as visible in a view when it covers at least this fraction of the image.
+MIN_VISIBLE_FRACTION = 0.001
+
+
+def gt_mask(frame: CameraFrame, name: str) -> np.ndarray:
+    """Ground-truth pixels of the object called `name` (sim frames only)."""
+    if frame.seg is None or frame.seg_ids is None:
+        raise ValueError("ground-truth evaluation needs sim frames with segmentation")
+    ids = [i for i, info in frame.seg_ids.items() if info.name == name]
+    return np.isin(frame.seg, ids) if ids else np.zeros(frame.seg.shape, bool)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / union) if union else 0.0
+
+
+def target_mask(view: GroundedView, names: list[str]) -> np.ndarray:
+    """The grounder's mask for the queried object (the first task name)."""
+    if not names:
+        return np.zeros(view.mask.shape, bool)
+    return view.proposals.mask_of(view.selection.marks.get(names[0], []))
+
+
+@dataclass
+class EpisodeGrounding:
+    scenario: str
+    seed: int
+    target: str | None
+    base_correct: bool
+    rejected: bool
+    rejection_correct: bool
+    wrist_ious: list[float] = field(default_factory=list)
+    vlm_calls: int = 0
+    steps: int = 0
+
+
+@dataclass
+class GroundingReport:
+    episodes: list[EpisodeGrounding]
+
+    def summary(self) -> dict:
+        eps = self.episodes
+        with_target = [e for e in eps if e.target is not None]
+        ious = [x for e in eps for x in e.wrist_ious]
+        return {
+            "episodes": len(eps),
+            "base_target_accuracy": float(np.mean([e.base_correct for e in with_target])) if with_target else None,
+            "wrist_target_iou_median": float(np.median(ious)) if ious else None,
+            "wrist_frames_iou_ge_0_8": float(np.mean([x >= 0.8 for x in ious])) if ious else None,
+            "wrist_frames_evaluated": len(ious),
+            "rejection_accuracy": float(np.mean([e.rejection_correct for e in eps])) if eps else None,
+            "vlm_calls_per_episode": float(np.mean([e.vlm_calls for e in eps])) if eps else None,
+        }
+
+
+def evaluate_episode(world, scenario, grounder: PerceptionGrounder, *, max_steps: int = 300,  # noqa: ANN001
+                     on_cycle: Callable[[Observation, GroundedObservation], None] | None = None
+                     ) -> EpisodeGrounding:
+    """Run the scripted expert over one scenario while `grounder` watches every cycle."""
+    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.sim.expert import ScriptedExpert
+
+    state: dict = {"g": None, "ep": None}
+    min_px = None
+
+    def on_step(i: int, obs: Observation, action: np.ndarray | None) -> None:
+        nonlocal min_px
+        g = grounder.start(scenario.instruction, obs) if state["g"] is None else grounder.step(obs)
+        state["g"] = g
+        if state["ep"] is None:
+            target = scenario.target
+            base_ok = target is not None and not g.rejected and iou(
+                target_mask(g.base, g.names), gt_mask(obs.base, target)) >= 0.5
+            state["ep"] = EpisodeGrounding(scenario.protocol, scenario.seed, target, base_ok, g.rejected,
+                                           g.rejected == (target is None))
+            min_px = MIN_VISIBLE_FRACTION * obs.wrist.height * obs.wrist.width
+        ep: EpisodeGrounding = state["ep"]
+        if scenario.target is not None and not ep.rejected:
+            gt = gt_mask(obs.wrist, scenario.target)
+            if gt.sum() >= min_px:
+                ep.wrist_ious.append(iou(target_mask(g.wrist, g.names), gt))
+        ep.vlm_calls, ep.steps = g.vlm_calls, i + 1
+        if on_cycle is not None:
+            on_cycle(obs, g)
+
+    run_episode(world, scenario, ScriptedExpert(), max_steps=max_steps, on_step=on_step)
+    if state["ep"] is None:
+        raise RuntimeError("the episode produced no observation")
+    return state["ep"]
+
+
+def evaluate(world, scenarios, *, segmenter: str = "sim", vlm: str = "oracle", depth: str = "sim",  # noqa: ANN001
+             config: GrounderConfig | None = None, max_steps: int = 300,
+             progress: Callable[[EpisodeGrounding], None] | None = None) -> GroundingReport:
+    grounder = PerceptionGrounder(segmenter=segmenter, vlm=vlm, depth=depth, config=config or GrounderConfig())
+    out = []
+    try:
+        for sc in scenarios:
+            ep = evaluate_episode(world, sc, grounder, max_steps=max_steps)
+            out.append(ep)
+            if progress:
+                progress(ep)
+    finally:
+        grounder.close()
+    return GroundingReport(out)

@@ -1,0 +1,337 @@
+"""PerceptionGrounder: the paper's perception-grounding module as one object (sections IV.A–B).
+
+start(instruction, obs) parses the instruction, grounds the base view (VLM over set-of-mark) and the wrist
+view (cross-view matching); step(obs) segments both views, tracks the selection and re-grounds only when
+the gate fires. The depth branch runs beside segmentation and grounding, as in the paper's faster variant.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from obeyed_core.geometry.colorize import grounded_image
+from obeyed_core.geometry.depth import DepthBackend, make_depth
+from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.grounding.geometric import GeometricMatchConfig, match_geometric
+from obeyed_core.grounding.spatial import resolve_spatial, spatial_word
+from obeyed_core.marks import draw_marks, masked_crop
+from obeyed_core.segment import Segmenter, make_segmenter
+from obeyed_core.tracking import MaskTracker, RegroundGate, SelectionTracker
+from obeyed_core.types import (
+    VIEWS,
+    CameraFrame,
+    GroundedObservation,
+    GroundedView,
+    Observation,
+    Proposals,
+    Selection,
+    Timings,
+    View,
+)
+from obeyed_core.vlm import VlmClient, make_vlm
+from obeyed_core.vlm.prompts import match_crossview, parse_instruction, select_base
+from obeyed_core.vlm.rules import RULE_PARSER_LABEL, parse_instruction_rules
+
+Mode = Literal["full", "single-stage", "rgb-only", "single-stage-rgb", "none"]
+MODES: tuple[str, ...] = ("full", "single-stage", "rgb-only", "single-stage-rgb", "none")
+Crossview = Literal["vlm", "geometric"]
+Language = Literal["vlm", "rules"]
+POLICY_SIZE = 224  # openpi's input resolution (REFERENCE §5)
+
+
+@dataclass(frozen=True)
+class GrounderConfig:
+    """How to ground. `mode` follows the paper's ablation rows; `gated=False` re-grounds every cycle."""
+
+    mode: Mode = "full"
+    crossview: Crossview = "vlm"
+    language: Language = "vlm"
+    gated: bool = True
+    depth_range_m: tuple[float, float] = (0.0, 2.0)  # fixed metric colormap range, as the authors' code
+    geometric: GeometricMatchConfig = field(default_factory=GeometricMatchConfig)
+    parallel_depth: bool = True
+
+
+@dataclass
+class _ViewState:
+    """Per-view tracking: track ids, the selection as track ids, and the gate over both."""
+
+    #: stride 4: IoU for association needs a sample of the pixels, not all of them (4x less work).
+    tracker: MaskTracker = field(default_factory=lambda: MaskTracker(stride=4))
+    gate: RegroundGate = field(default_factory=RegroundGate)
+    selected: SelectionTracker = field(default_factory=SelectionTracker)
+    selection: Selection | None = None
+
+    def remember(self, sel: Selection, track_ids: list[int], props: Proposals) -> None:
+        """Take `sel` as the grounded selection and the current tracks as known to the gate."""
+        self.selected.start(sel, track_ids, props)
+        self.gate.reset(self.tracker, self.selected.selected_tracks)
+        self.selection = sel
+
+
+def _hints_select(props: Proposals) -> dict:
+    """Ground truth for the sim oracle only (real backends never send hints): mark id -> label."""
+    return {"labels": {i + 1: lab for i, lab in enumerate(props.labels)}}
+
+
+class PerceptionGrounder:
+    """Segment → ground (VLM, gated) → cross-view → masked depth, for two views.
+
+    Args:
+        segmenter: a Segmenter or its spec string ("sim", "tabletop", "yolo:PATH").
+        vlm: a VlmClient or its spec ("oracle", "openai:URL#model", "hf:PATH").
+        depth: a DepthBackend or its spec ("sim", "sensor", "depth-anything:PATH").
+        config: GrounderConfig (mode, cross-view matcher, gate).
+    """
+
+    def __init__(self, *, segmenter: Segmenter | str = "sim", vlm: VlmClient | str = "oracle",
+                 depth: DepthBackend | str = "sim", config: GrounderConfig = GrounderConfig()) -> None:
+        if config.mode not in MODES:
+            raise ValueError(f"unknown mode {config.mode!r}; expected one of {MODES}")
+        if config.crossview not in ("vlm", "geometric"):
+            raise ValueError(f"unknown cross-view matcher {config.crossview!r}; expected vlm or geometric")
+        self.segmenter = make_segmenter(segmenter) if isinstance(segmenter, str) else segmenter
+        self.vlm = make_vlm(vlm) if isinstance(vlm, str) else vlm
+        self.depth = make_depth(depth) if isinstance(depth, str) else depth
+        self.config = config
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="obeyed-depth")
+        self._reset_state("")
+
+    # --- public -------------------------------------------------------------------------------------
+    @property
+    def vlm_label(self) -> str:
+        return self.vlm.label
+
+    def start(self, instruction: str, obs: Observation) -> GroundedObservation:
+        """Begin a rollout: parse the instruction and ground both views from scratch."""
+        self._reset_state(instruction)
+        timings = Timings()
+        t = time.perf_counter()
+        if self.config.mode != "none":
+            self._parse_instruction(instruction)
+        timings.add("parse", (time.perf_counter() - t) * 1e3)
+        return self._cycle(obs, timings, force=True)
+
+    def step(self, obs: Observation) -> GroundedObservation:
+        """One control cycle; calls the VLM only when the gate fires (or every cycle when ungated)."""
+        if not self._started:
+            raise RuntimeError("PerceptionGrounder.step() before start(instruction, observation)")
+        return self._cycle(obs, Timings(), force=not self.config.gated)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False)
+
+    # --- state --------------------------------------------------------------------------------------
+    def _reset_state(self, instruction: str) -> None:
+        self.instruction = instruction
+        self.names: list[str] = []
+        self.spatial: str | None = None
+        self.language_label = ""
+        self.vlm_calls = 0
+        self.raw: list[str] = []
+        self.rejected = False
+        self.reason = ""
+        self._started = bool(instruction)
+        self._views: dict[View, _ViewState] = {v: _ViewState() for v in VIEWS}
+        self._refs: list[tuple[str, np.ndarray]] = []
+        self.gate_reason: dict[View, str] = {v: "" for v in VIEWS}
+
+    def _parse_instruction(self, instruction: str) -> None:
+        rules = parse_instruction_rules(instruction)
+        if self.config.language == "vlm":
+            names, raw = parse_instruction(self.vlm, instruction)
+            self._count(raw)
+            self.language_label = self.vlm.label
+        else:
+            names, self.language_label = list(rules.names), RULE_PARSER_LABEL
+        if not names:
+            names = list(rules.names)
+        self.names = names
+        self.spatial = rules.spatial or (spatial_word(names[0]) if names else None)
+
+    def _count(self, raw: str) -> None:
+        """One VLM call happened when it left an answer (prompts skip the call when nothing can be asked)."""
+        if raw:
+            self.vlm_calls += 1
+            self.raw.append(raw)
+
+    # --- one cycle ----------------------------------------------------------------------------------
+    def _cycle(self, obs: Observation, timings: Timings, *, force: bool) -> GroundedObservation:
+        cfg = self.config
+        q = obs.q
+        depth_job = None
+        if cfg.mode not in ("rgb-only", "single-stage-rgb", "none"):
+            if cfg.parallel_depth:
+                depth_job = self._pool.submit(self._depths, obs)
+            else:
+                t = time.perf_counter()
+                depth_job = _Done(self._depths(obs))
+                timings.add("depth", (time.perf_counter() - t) * 1e3)
+
+        t = time.perf_counter()
+        props = {v: self.segmenter.segment(obs.frame(v), q) for v in VIEWS}
+        timings.add("segment", (time.perf_counter() - t) * 1e3)
+
+        regrounded = False
+        if cfg.mode == "none":
+            sel = {v: Selection({}, source="none") for v in VIEWS}
+        else:
+            t = time.perf_counter()
+            track_ids = {v: self._views[v].tracker.update(props[v]) for v in VIEWS}
+            timings.add("track", (time.perf_counter() - t) * 1e3)
+            sel, regrounded = self._ground(obs, props, track_ids, timings, force=force)
+
+        depths: dict[View, tuple[np.ndarray, bool]] | None = None
+        if depth_job is not None:
+            t = time.perf_counter()
+            depths = depth_job.result()
+            timings.add("depth_wait", (time.perf_counter() - t) * 1e3)
+
+        views = {v: self._compose(obs.frame(v), props[v], sel[v], depths[v] if depths else None, timings)
+                 for v in VIEWS}
+        return GroundedObservation(
+            base=views["base"], wrist=views["wrist"], names=list(self.names), rejected=self.rejected,
+            reason=self.reason, regrounded=regrounded, vlm_calls=self.vlm_calls, vlm_label=self.vlm.label,
+            timings=timings, q=None if q is None else np.asarray(q).copy(), instruction=self.instruction)
+
+    def _depths(self, obs: Observation) -> dict[View, tuple[np.ndarray, bool]]:
+        return {v: self.depth.estimate(obs.frame(v)) for v in VIEWS}
+
+    # --- grounding ----------------------------------------------------------------------------------
+    def _ground(self, obs: Observation, props: dict[View, Proposals], track_ids: dict[View, list[int]],
+                timings: Timings, *, force: bool) -> tuple[dict[View, Selection], bool]:
+        cfg = self.config
+        base, wrist = self._views["base"], self._views["wrist"]
+        t = time.perf_counter()
+        fire_b, self.gate_reason["base"] = base.gate.check(base.tracker)
+        fire_w, self.gate_reason["wrist"] = wrist.gate.check(wrist.tracker)
+        timings.add("gate", (time.perf_counter() - t) * 1e3)
+
+        regrounded = False
+        t = time.perf_counter()
+        if force or base.selection is None or fire_b:
+            first = base.selection is None
+            base_sel = self._ground_base(obs.base, props["base"], first=first)
+            if not first:  # a re-grounding adds what it finds but keeps what is still tracked
+                base_sel = _merge(base_sel, base.selected.carry(track_ids["base"]),
+                                  prefer_tracked={self.names[0]} if self.spatial and self.names else set())
+            base.remember(base_sel, track_ids["base"], props["base"])
+            regrounded = True
+        else:
+            base_sel = base.selected.carry(track_ids["base"])
+        timings.add("ground", (time.perf_counter() - t) * 1e3)
+
+        t = time.perf_counter()
+        single = cfg.mode in ("single-stage", "single-stage-rgb")
+        if cfg.crossview == "geometric" and not single:
+            wrist_sel = match_geometric(obs.base, props["base"], base_sel, obs.wrist, props["wrist"],
+                                        cfg.geometric)
+            wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
+        elif force or regrounded or wrist.selection is None or fire_w:
+            wrist_sel = (self._ground_single(obs.wrist, props["wrist"]) if single
+                         else self._ground_crossview(obs.base, props["base"], base_sel, obs.wrist, props["wrist"]))
+            wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
+            regrounded = True
+        else:
+            wrist_sel = wrist.selected.carry(track_ids["wrist"])
+        timings.add("crossview", (time.perf_counter() - t) * 1e3)
+        return {"base": base_sel, "wrist": wrist_sel}, regrounded
+
+    def _vlm_select(self, frame: CameraFrame, props: Proposals, names: list[str]) -> Selection:
+        som = draw_marks(frame.rgb, props)
+        marks, raw = select_base(self.vlm, som, names, props.marks, hints=_hints_select(props))
+        self._count(raw)
+        return Selection({n: list(marks.get(n, [])) for n in names}, source=self.vlm.label, raw=raw)
+
+    def _ground_base(self, frame: CameraFrame, props: Proposals, *, first: bool) -> Selection:
+        names = list(self.names)
+        vlm_names = [n for n in names if not (self.spatial and n == names[0])]
+        sel = self._vlm_select(frame, props, vlm_names) if vlm_names else Selection({}, self.vlm.label)
+        marks = dict(sel.marks)
+        if self.spatial and names:
+            receptacle = {m for n in vlm_names for m in marks.get(n, [])}
+            ids, why = resolve_spatial(self.spatial, props, exclude=receptacle)
+            marks = {names[0]: ids, **marks}
+            if why and first:
+                self.rejected, self.reason = True, why
+        sel = Selection({n: marks.get(n, []) for n in names}, source=sel.source, raw=sel.raw)
+        if first and names:
+            target = names[0]
+            if not sel.marks.get(target):
+                self.rejected = True
+                self.reason = self.reason or (
+                    f"'{target}' is not in the base view: {sel.source} selected no mark for it "
+                    f"(valid marks {props.marks})")
+            else:
+                self.rejected, self.reason = False, ""
+            self._refs = [(n, masked_crop(frame.rgb, props.mask_of(ids))) for n, ids in sel.marks.items() if ids]
+        return sel
+
+    def _ground_single(self, frame: CameraFrame, props: Proposals) -> Selection:
+        """Single-stage ablation: the wrist view grounded on its own, from the names alone."""
+        if self.spatial:
+            sel = self._vlm_select(frame, props, self.names[1:])
+            ids, _ = resolve_spatial(self.spatial, props, exclude=set(sel.all_marks()))
+            return Selection({self.names[0]: ids, **sel.marks}, source=sel.source, raw=sel.raw)
+        return self._vlm_select(frame, props, self.names)
+
+    def _ground_crossview(self, base: CameraFrame, base_props: Proposals, base_sel: Selection,
+                          wrist: CameraFrame, wrist_props: Proposals) -> Selection:
+        refs = [(n, masked_crop(base.rgb, base_props.mask_of(ids))) for n, ids in base_sel.marks.items() if ids]
+        if not refs:
+            return Selection({n: [] for n in base_sel.marks}, source=self.vlm.label)
+        self._refs = refs
+        som = draw_marks(wrist.rgb, wrist_props)
+        hints = _hints_select(wrist_props)
+        marks, raw = match_crossview(self.vlm, refs, som, wrist_props.marks, hints=hints)
+        self._count(raw)
+        return Selection({n: list(marks.get(n, [])) for n in base_sel.marks}, source=self.vlm.label, raw=raw)
+
+    # --- compose ------------------------------------------------------------------------------------
+    def _compose(self, frame: CameraFrame, props: Proposals, sel: Selection,
+                 depth: tuple[np.ndarray, bool] | None, timings: Timings) -> GroundedView:
+        t = time.perf_counter()
+        mode = self.config.mode
+        task_mask = props.mask_of(sel.all_marks())
+        keep = task_mask | props.robot_mask()
+        if mode == "none":
+            image, d = frame.rgb, None
+        elif depth is None:  # RGB-only ablations
+            image, d = grounded_image(frame.rgb, None, keep, mode="rgb"), None
+        else:
+            d, metric = depth
+            image = grounded_image(frame.rgb, d, keep, metric=metric, range_m=self.config.depth_range_m)
+        timings.add("colorize_mask", (time.perf_counter() - t) * 1e3)
+        t = time.perf_counter()
+        small = resize_with_pad(image, POLICY_SIZE, POLICY_SIZE)
+        timings.add("policy_resize", (time.perf_counter() - t) * 1e3)
+        return GroundedView(image=image, policy_image=small, mask=task_mask, keep_mask=keep,
+                            proposals=props, selection=sel, depth=d)
+
+
+class _Done:
+    """A finished future, for the sequential depth path."""
+
+    def __init__(self, value: dict) -> None:
+        self._value = value
+
+    def result(self) -> dict:
+        return self._value
+
+
+def _merge(new: Selection, tracked: Selection, prefer_tracked: set[str]) -> Selection:
+    """A re-grounding's answer, falling back to the tracked marks where it found nothing.
+
+    Names in `prefer_tracked` (a spatial reference) keep their tracked object while it is alive: the
+    "left object" must not change identity once the robot starts moving it.
+    """
+    marks = {}
+    for n, ms in new.marks.items():
+        kept = tracked.marks.get(n, [])
+        marks[n] = kept if kept and (n in prefer_tracked or not ms) else ms
+    return Selection(marks, source=new.source, confidence=new.confidence, raw=new.raw)

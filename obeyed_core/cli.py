@@ -59,28 +59,37 @@ def cmd_sim_render(args: argparse.Namespace) -> int:
 def cmd_sim_demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from obeyed_core.record.episodes import EpisodeRecording
     from obeyed_core.sim.episode import run_episode, wilson_interval
 
     world = _world(args)
     policy = _make_sim_policy(args)
-    recorder_factory = _recorder_factory(args) if args.record else None
     successes = 0
-    results = []
-    bar = tqdm(range(args.episodes), desc=f"{args.scenario} k={args.k}", file=sys.stderr, unit="ep")
+    bar = tqdm(range(args.episodes), desc=f"{args.policy} {args.scenario} k={args.k}", file=sys.stderr,
+               unit="ep")
     for i in bar:
         scenario = _scenario(args, args.seed + i)
-        recorder = recorder_factory(scenario, i) if recorder_factory else None
-        result = run_episode(world, scenario, policy, max_steps=args.max_steps,
-                             on_step=recorder.on_step if recorder else None)
-        if recorder:
-            recorder.close(result)
-        ok = result.success
-        successes += int(ok)
-        results.append(result)
+        recording = None
+        if args.record:
+            recording = EpisodeRecording.for_scenario(Path(args.record), scenario, policy=args.policy, index=i,
+                                                      world=world, runner=policy, vlm=args.vlm)
+        try:
+            result = run_episode(world, scenario, policy, max_steps=args.max_steps,
+                                 on_step=recording.on_step if recording else None)
+        except BaseException as e:
+            if recording:
+                recording.close({"success": False, "abstained": False, "reason": f"error: {e}"})
+            raise
+        if recording:
+            recording.close(result)
+        successes += int(result.success)
         bar.set_postfix(success=f"{successes}/{i + 1}")
-        tqdm.write(f"episode {i} seed {args.seed + i}: {'success' if ok else 'failure'}"
+        tqdm.write(f"episode {i} seed {args.seed + i}: {'success' if result.success else 'failure'}"
                    f"{' (abstained)' if result.abstained else ''} steps={result.steps} target={result.target}"
-                   f"{' ' + result.reason if result.reason else ''}", file=sys.stdout)
+                   f"{' - ' + result.reason if result.reason else ''}"
+                   f"{' -> ' + str(recording.path) if recording else ''}", file=sys.stdout)
+    if hasattr(policy, "close"):
+        policy.close()
     lo, hi = wilson_interval(successes, args.episodes)
     _json_line({"scenario": args.scenario, "k": args.k, "episodes": args.episodes, "successes": successes,
                 "success_rate": successes / max(args.episodes, 1), "ci95": [lo, hi]})
@@ -88,25 +97,39 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
 
 
 def _make_sim_policy(args: argparse.Namespace):  # noqa: ANN202
-    from obeyed_core.sim.expert import ScriptedExpert
-
-    if args.policy == "expert":
-        return ScriptedExpert()
     from obeyed_core.policy.sim import make_sim_policy
 
     return make_sim_policy(args.policy, vlm=args.vlm, segmenter=args.segmenter)
 
 
-def _recorder_factory(args: argparse.Namespace):  # noqa: ANN202
-    from obeyed_core.record.episodes import EpisodeRecording
+# --- episodes -----------------------------------------------------------------------------------------
+def cmd_episodes_list(args: argparse.Namespace) -> int:
+    from rich.table import Table
 
-    out = Path(args.record)
-    out.mkdir(parents=True, exist_ok=True)
+    from obeyed_core.record.catalog import list_episodes
 
-    def make(scenario, index: int) -> EpisodeRecording:  # noqa: ANN001
-        return EpisodeRecording.for_scenario(out, scenario, policy=args.policy, index=index)
+    eps = list_episodes(Path(args.dir))
+    t = Table(title=f"episodes in {args.dir}")
+    for col in ("name", "status", "protocol", "k", "seed", "policy", "frames", "s", "outcome", "MB"):
+        t.add_column(col)
+    for e in eps:
+        out = e.outcome or {}
+        verdict = ("abstained" if out.get("abstained") else "success" if out.get("success") else "failure") if out else "-"
+        t.add_row(e.name, e.status, str(e.protocol or ""), str(e.k if e.k is not None else ""),
+                  str(e.seed if e.seed is not None else ""), str(e.policy or ""), str(e.frames),
+                  f"{e.duration_s:.1f}", verdict, f"{e.size_mb:.1f}")
+    _stderr_console().print(t)
+    _json_line({"dir": args.dir, "episodes": len(eps), "ok": sum(e.status == "ok" for e in eps),
+                "crashed": sum(e.status == "crashed" for e in eps)})
+    return 0
 
-    return make
+
+def cmd_episodes_check(args: argparse.Namespace) -> int:
+    from obeyed_core.record.catalog import check_episode
+
+    report = check_episode(Path(args.file), recover=args.recover)
+    print(report.text())
+    return 0 if report.ok or report.recovered else 1
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -248,6 +271,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=30)
     p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
     p.set_defaults(func=cmd_bench_sim)
+
+    eps = sub.add_parser("episodes", help="recorded MCAP episodes").add_subparsers(dest="episodes", required=True)
+    p = eps.add_parser("list", help="the catalog of a folder of episodes")
+    p.add_argument("dir", nargs="?", default="episodes")
+    p.set_defaults(func=cmd_episodes_list)
+    p = eps.add_parser("check", help="validate an episode file; --recover rebuilds what a crash left")
+    p.add_argument("file")
+    p.add_argument("--recover", action="store_true", help="write a valid .mcap from a crashed .mcap.part")
+    p.set_defaults(func=cmd_episodes_check)
 
     p = sub.add_parser("ground", help="ground one scene folder written by `obeyed sim render`")
     p.add_argument("--scene", required=True)

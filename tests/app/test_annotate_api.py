@@ -1,0 +1,206 @@
+"""The annotation router through FastAPI's TestClient: frames as RLE, saves with base revisions (409 when
+stale), accept, propagate, history and the export job."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from app.annotate import create_annotation_router
+from obeyed_core.export.masks import rle_decode, rle_uncompressed
+from obeyed_core.record import EpisodeReader, EpisodeRecorder
+from obeyed_core.record import foxglove as fg
+from obeyed_core.types import (
+    CameraFrame,
+    GroundedObservation,
+    GroundedView,
+    Observation,
+    Proposals,
+    SegInfo,
+    Selection,
+)
+
+H, W = 60, 80
+K = np.array([[80.0, 0, W / 2], [0, 80.0, H / 2], [0, 0, 1]])
+
+
+def masks(f: int) -> np.ndarray:
+    m = np.zeros((2, H, W), bool)
+    m[0, 10:30, 10 + f : 30 + f] = True
+    m[1, 35:60, 50:80] = True
+    return m
+
+
+def _gv(p: Proposals) -> GroundedView:
+    z = np.zeros((H, W), bool)
+    return GroundedView(np.zeros((H, W, 3), np.uint8), np.zeros((224, 224, 3), np.uint8), z, z, p,
+                        Selection({}, "t"))
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> TestClient:
+    eps = tmp_path / "episodes"
+    rng = np.random.default_rng(0)
+    with EpisodeRecorder(eps / "demo.mcap", {"scenario": "distractors", "seed": 3}) as rec:
+        for f in range(4):
+            rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+            p = Proposals(masks(f), ["object", "robot_arm"], np.ones(2, np.float32), ["apple", "robot_arm"])
+            cam = CameraFrame(rgb, K, np.eye(4))
+            rec.add_step(0.1 * f, Observation(cam, cam, q=np.zeros(7)),
+                         GroundedObservation(_gv(p), _gv(p), []))
+        rec.finish({"success": True})
+    seg = np.zeros((H, W), np.int32)
+    seg[5:25, 5:25] = 30
+    ids = {0: SegInfo("background", "background"), 30: SegInfo("mug", "object")}
+    with EpisodeRecorder(eps / "sim.mcap", {"scenario": "spatial", "seed": 1}) as rec:
+        cam = CameraFrame(np.zeros((H, W, 3), np.uint8), K, np.eye(4), seg=seg, seg_ids=ids)
+        rec.add_step(0.0, Observation(cam, cam, q=np.zeros(7)))
+        rec.finish({"success": True})
+    app = FastAPI()
+    app.include_router(create_annotation_router(eps, exports_dir=tmp_path / "exports"))
+    return TestClient(app)
+
+
+FRAME = "/api/annotate/episodes/demo/frames/1/base"
+
+
+def instance_json(iid: int, cls: str, name: str, mask: np.ndarray) -> dict:
+    return {"id": iid, "class": cls, "name": name, "rle": rle_uncompressed(mask)}
+
+
+def test_page_and_assets(client: TestClient) -> None:
+    r = client.get("/annotate")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+    assert "/annotate/assets/annotate.js" in r.text and "Ctrl+Z" in r.text
+    for name, kind in (("annotate.js", "javascript"), ("annotate.css", "text/css")):
+        a = client.get(f"/annotate/assets/{name}")
+        assert a.status_code == 200 and kind in a.headers["content-type"]
+    assert "http://" not in client.get("/annotate/assets/annotate.js").text  # nothing fetched from outside
+    assert client.get("/annotate/assets/..%2Fannotate.py").status_code == 404
+    assert client.get("/annotate/assets/missing.js").status_code == 404
+
+
+def test_catalog_episode_and_image(client: TestClient, tmp_path: Path) -> None:
+    eps = client.get("/api/annotate/episodes").json()["episodes"]
+    rows = [(e["name"], e["frames"], e["scenario"]) for e in eps]
+    assert rows == [("demo", 4, "distractors"), ("sim", 1, "spatial")]
+    info = client.get("/api/annotate/episodes/demo").json()
+    assert info["frames"] == 4 and set(info["views"]) == {"base", "wrist"}
+    assert info["views"]["base"]["width"] == W and info["views"]["base"]["frames"] == {}
+    img = client.get(f"{FRAME}/image")
+    assert img.status_code == 200 and img.headers["content-type"] == "image/jpeg"
+    with EpisodeReader(tmp_path / "episodes" / "demo.mcap") as ep:
+        assert img.content == fg.unb64(ep.step_message("/base/rgb", 1)["data"])
+    assert client.get("/api/annotate/episodes/nope").status_code == 404
+    assert client.get("/api/annotate/episodes/..%2Fepisodes%2Fdemo").status_code == 404
+    assert client.get("/api/annotate/episodes/demo/frames/9/base").status_code == 404
+    assert client.get("/api/annotate/episodes/demo/frames/0/top").status_code == 422
+
+
+def test_frame_from_proposals_and_ground_truth(client: TestClient) -> None:
+    d = client.get(FRAME).json()
+    head = (d["revision"], d["reviewed"], d["source"], d["width"], d["height"])
+    assert head == (0, False, "proposals", W, H)
+    got = [(i["id"], i["class"], i["name"]) for i in d["instances"]]
+    assert got == [(1, "object", "apple"), (2, "robot_arm", "robot_arm")]
+    for inst, m in zip(d["instances"], masks(1), strict=True):
+        assert isinstance(inst["rle"]["counts"], list) and np.array_equal(rle_decode(inst["rle"]), m)
+    sim = client.get("/api/annotate/episodes/sim/frames/0/wrist").json()
+    assert sim["source"] == "ground_truth" and sim["recorded_sources"] == ["ground_truth"]
+    assert [(i["name"], int(rle_decode(i["rle"]).sum())) for i in sim["instances"]] == [("mug", 400)]
+
+
+def test_save_then_stale_save_is_409(client: TestClient) -> None:
+    edited = masks(1)[0].copy()
+    edited[40:50, 0:10] = True
+    body = {"base_revision": 0, "instances": [instance_json(1, "object", " green apple ", edited)]}
+    r = client.put(FRAME, json=body)
+    assert r.status_code == 200, r.text
+    d = r.json()
+    assert (d["revision"], d["source"], d["reviewed"]) == (1, "correction", False)
+    assert d["instances"][0]["name"] == "green apple"
+    assert np.array_equal(rle_decode(client.get(FRAME).json()["instances"][0]["rle"]), edited)
+
+    stale = {"base_revision": 0, "instances": [instance_json(1, "robot_arm", "x", masks(1)[1])]}
+    r = client.put(FRAME, json=stale)
+    assert r.status_code == 409
+    detail = r.json()["detail"]
+    assert (detail["current_revision"], detail["base_revision"]) == (1, 0)
+    assert "revision 1" in detail["message"]
+    after = client.get(FRAME).json()
+    assert after["revision"] == 1 and after["instances"][0]["name"] == "green apple"  # nothing overwritten
+
+    stale["base_revision"] = 1  # the operator chose "save mine over theirs"
+    assert client.put(FRAME, json=stale).json()["revision"] == 2
+    revs = client.get(f"{FRAME}/history").json()["revisions"]
+    assert [h["revision"] for h in revs] == [1, 2]
+    info = client.get("/api/annotate/episodes/demo").json()
+    assert info["views"]["base"]["frames"]["1"]["revision"] == 2
+    assert client.get(f"{FRAME}?source=proposals").json()["source"] == "proposals"  # start over
+
+
+def test_bad_saves_are_422(client: TestClient) -> None:
+    m = masks(1)[0]
+    for inst in (instance_json(1, "table", "", m), {**instance_json(1, "object", "", m), "id": 0},
+                 instance_json(1, "object", "", np.zeros((H + 1, W), bool)),
+                 {**instance_json(1, "object", "", m), "rle": {"size": [H, W], "counts": [3, 4]}}):
+        assert client.put(FRAME, json={"base_revision": 0, "instances": [inst]}).status_code == 422
+    two = [instance_json(1, "object", "", m), instance_json(1, "object", "", m)]
+    assert client.put(FRAME, json={"base_revision": 0, "instances": two}).status_code == 422
+    assert client.get(FRAME).json()["revision"] == 0
+
+
+def test_accept_and_propagate(client: TestClient) -> None:
+    r = client.post(f"{FRAME}/propagate", json={"n": 2})
+    assert r.status_code == 400 and "save or accept" in r.json()["detail"]
+    d = client.post(f"{FRAME}/accept", json={"base_revision": 0}).json()  # accept the recording as it is
+    assert (d["revision"], d["reviewed"], d["source"]) == (1, True, "correction")
+    assert len(d["instances"]) == 2
+    assert all(np.array_equal(rle_decode(i["rle"]), masks(1)[i["id"] - 1]) for i in d["instances"])
+    assert client.post(f"{FRAME}/accept", json={"base_revision": 0}).status_code == 409
+    r = client.post(f"{FRAME}/propagate", json={"n": 5})
+    assert r.status_code == 200, r.text
+    p = r.json()
+    assert p["frames"] == [2, 3] and "end of the episode" in p["reason"]
+    frames = client.get("/api/annotate/episodes/demo").json()["views"]["base"]["frames"]
+    assert {k: (v["reviewed"], v["source"]) for k, v in frames.items()} == {
+        "1": (True, "accept"), "2": (False, "propagated"), "3": (False, "propagated")}
+    # accepting with the operator's edits saves them and marks the frame reviewed in one revision
+    d2 = client.get("/api/annotate/episodes/demo/frames/2/base").json()
+    body = {"base_revision": d2["revision"], "instances": [instance_json(4, "object", "pear", masks(2)[0])]}
+    d3 = client.post("/api/annotate/episodes/demo/frames/2/base/accept", json=body).json()
+    assert (d3["revision"], d3["reviewed"], [i["id"] for i in d3["instances"]]) == (2, True, [4])
+
+
+def test_export_job(client: TestClient, tmp_path: Path) -> None:
+    edited = masks(0)[0] | masks(0)[1]
+    client.put("/api/annotate/episodes/demo/frames/0/wrist",
+               json={"base_revision": 0, "instances": [instance_json(1, "object", "blob", edited)]})
+    r = client.post("/api/annotate/export", json={"format": "coco", "val_fraction": 0, "name": "run1"})
+    assert r.status_code == 202
+    job = r.json()
+    deadline = time.monotonic() + 60
+    while job["state"] == "running" and time.monotonic() < deadline:
+        time.sleep(0.1)
+        job = client.get(f"/api/annotate/export/{job['job']}").json()
+    assert job["state"] == "done", job
+    assert job["done"] == job["total"] == (4 + 1) * 2
+    out = tmp_path / "exports" / "run1"
+    assert Path(job["out"]) == out and job["report"]["corrected_images"] == 1
+    coco = json.loads((out / "annotations" / "instances_train.json").read_text())
+    img = next(i for i in coco["images"] if i["file_name"] == "demo__wrist__000000.jpg")
+    (ann,) = [a for a in coco["annotations"] if a["image_id"] == img["id"]]
+    assert np.array_equal(rle_decode(ann["segmentation"]), edited)
+    again = client.post("/api/annotate/export", json={"format": "coco", "name": "run1"}).json()
+    while again["state"] == "running":
+        time.sleep(0.1)
+        again = client.get(f"/api/annotate/export/{again['job']}").json()
+    assert again["state"] == "failed" and "overwrite" in again["error"]
+    assert client.post("/api/annotate/export", json={"name": "../escape"}).status_code == 422
+    assert client.get("/api/annotate/export/nope").status_code == 404

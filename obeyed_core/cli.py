@@ -229,6 +229,33 @@ def cmd_serve_grounding(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- export / train -----------------------------------------------------------------------------------
+def cmd_export_seg(args: argparse.Namespace) -> int:
+    from obeyed_core.export.seg import export_seg
+
+    rep = export_seg(args.episodes, args.out, fmt=args.format, val_fraction=args.val_fraction,
+                     classes=args.classes, reviewed_only=args.reviewed_only, views=tuple(args.views),
+                     every_n=args.every_n, seed=args.seed, overwrite=args.overwrite, coco_masks=args.coco_masks,
+                     yolo_parts=args.yolo_parts)
+    print(rep.text(), file=sys.stderr)
+    _json_line(rep.to_json())
+    return 0
+
+
+def cmd_train_seg(args: argparse.Namespace) -> int:
+    from obeyed_core.train import MissingExtraError, train_seg
+
+    try:
+        res = train_seg(args.data, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
+                        optimizer=args.optimizer, device=args.device, project=args.project, name=args.name)
+    except MissingExtraError as e:
+        print(f"obeyed: error: {e}", file=sys.stderr)
+        return 2
+    _json_line({"save_dir": str(res.save_dir), "best": str(res.best) if res.best else None,
+                "last": str(res.last) if res.last else None})
+    return 0
+
+
 # --- parser -------------------------------------------------------------------------------------------
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True,
@@ -280,6 +307,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--recover", action="store_true", help="write a valid .mcap from a crashed .mcap.part")
     p.set_defaults(func=cmd_episodes_check)
+
+    export = sub.add_parser("export", help="training data from recorded episodes").add_subparsers(
+        dest="export", required=True)
+    p = export.add_parser("seg", help="segmentation training data (YOLO-seg / COCO), corrections applied")
+    p.add_argument("--episodes", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--format", choices=["yolo", "coco"], default="yolo")
+    p.add_argument("--val-fraction", type=float, default=0.2)
+    p.add_argument("--classes", choices=["two", "names"], default="two",
+                   help="two: robot_arm / object (the paper's); names: one class per object name")
+    p.add_argument("--reviewed-only", action="store_true", help="only frames an operator accepted")
+    p.add_argument("--every-n", type=int, default=1, help="keep every n-th frame (plus every edited one)")
+    p.add_argument("--views", nargs="+", choices=["base", "wrist"], default=["base", "wrist"])
+    p.add_argument("--seed", type=int, default=0, help="seed of the train / val split by episode")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier export in --out")
+    p.add_argument("--coco-masks", choices=["rle", "polygons"], default="rle")
+    p.add_argument("--yolo-parts", choices=["join", "split"], default="join",
+                   help="a multi-part mask as one row (join, as ultralytics' converter) or one row per part")
+    p.set_defaults(func=cmd_export_seg)
+
+    train = sub.add_parser("train", help="fine-tuning").add_subparsers(dest="train", required=True)
+    p = train.add_parser("seg", help="fine-tune YOLO11-seg on an export (optional `yolo` extra, AGPL-3.0)")
+    p.add_argument("--data", required=True, type=Path, help="an export folder or its data.yaml")
+    p.add_argument("--model", default="yolo11n-seg.yaml", help="a .yaml (random init) or a local .pt")
+    p.add_argument("--epochs", type=int, default=5)
+    p.add_argument("--imgsz", type=int, default=960)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--optimizer", default="AdamW")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--project", type=Path, default=Path("runs/seg"))
+    p.add_argument("--name", default="train")
+    p.set_defaults(func=cmd_train_seg)
 
     p = sub.add_parser("ground", help="ground one scene folder written by `obeyed sim render`")
     p.add_argument("--scene", required=True)

@@ -256,6 +256,28 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_lerobot(args: argparse.Namespace) -> int:
+    from obeyed_core.export.lerobot import export_lerobot
+
+    rep = export_lerobot(args.episodes, args.out, views=args.views, fps=args.fps, repo_id=args.repo_id,
+                         robot_type=args.robot_type, video_codec=args.video_codec, overwrite=args.overwrite,
+                         progress=not args.no_progress)
+    _json_line({"out": str(rep.out), "episodes": len(rep.episodes), "frames": rep.total_frames,
+                "skipped": len(rep.skipped), "video_keys": list(rep.video_keys), "codec": rep.codec})
+    return 0
+
+
+def cmd_ground_episodes(args: argparse.Namespace) -> int:
+    from obeyed_core.batch import ground_episodes
+
+    r = ground_episodes(args.episodes, args.out, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
+                        config=_grounder_config(args), workers=args.workers, ray_address=args.ray,
+                        progress=not args.no_progress)
+    _json_line({"episodes": r.episodes, "frames": r.frames, "seconds": r.seconds, "frames_per_s": r.frames_per_s,
+                "skipped": len(r.skipped), "failed": len(r.failed), "backend": r.backend, "workers": r.workers})
+    return 1 if r.failed else 0
+
+
 # --- parser -------------------------------------------------------------------------------------------
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True,
@@ -326,6 +348,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yolo-parts", choices=["join", "split"], default="join",
                    help="a multi-part mask as one row (join, as ultralytics' converter) or one row per part")
     p.set_defaults(func=cmd_export_seg)
+
+    p = export.add_parser("lerobot", help="LeRobot dataset format v2.1 (what openpi fine-tunes on)")
+    p.add_argument("--episodes", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--views", default="grounded", choices=["grounded", "raw", "both"])
+    p.add_argument("--fps", type=int, default=10)
+    p.add_argument("--repo-id", default="local/obeyed")
+    p.add_argument("--robot-type", default="ur10e")
+    p.add_argument("--video-codec", default="auto", help="auto (AV1 via libsvtav1, else H.264) | av1 | h264 | hevc")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_export_lerobot)
+
+    p = sub.add_parser("ground-episodes", help="ground every frame of recorded episodes (resumable, parallel)")
+    p.add_argument("--episodes", required=True)
+    p.add_argument("--out", required=True)
+    _add_grounder_args(p, crossview="geometric")
+    p.add_argument("--ungated", action="store_true", help="call the VLM every frame")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count; 0 = this process)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="local | auto | HOST:PORT | ray://HOST:PORT (needs the ray extra)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_ground_episodes)
 
     train = sub.add_parser("train", help="fine-tuning").add_subparsers(dest="train", required=True)
     p = train.add_parser("seg", help="fine-tune YOLO11-seg on an export (optional `yolo` extra, AGPL-3.0)")

@@ -5,7 +5,7 @@
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-EXTRAS="dev,hf"
+EXTRAS="dev,hf,ray"
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --extras) EXTRAS="$2"; shift 2 ;;

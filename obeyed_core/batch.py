@@ -1,0 +1,420 @@
+"""Batch grounding of recorded episodes (`obeyed ground-episodes`): the offline pass that turns demos into
+the grounded views a VLA is fine-tuned on, as the authors' batch script does for their demo videos.
+
+Each input episode is grounded frame by frame, in order (start() on frame 0, step() after, so tracking and
+the re-grounding gate behave as they do online), and written to a new MCAP episode of the same name in
+`out_dir` through EpisodeRecorder: the grounded channels filled, everything else (cameras, depth, ground-truth
+segmentation, calibration, transforms, joint states, actions, outcome) carried over. Camera colour is
+decoded and re-encoded as JPEG by the recorder, the one lossy step; depth, segmentation and all numbers are
+exact.
+
+Episodes are independent, frames within one are not (the tracker carries state), so the work is spread
+per episode: over local processes (spawned, one PerceptionGrounder each, reused across episodes) or over
+Ray tasks with `ray_address`. Resumable: an output that is a finished recording made by this command
+from the same input, with all its frames, is skipped; a ".part" left by a killed run is removed and redone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import multiprocessing
+import os
+import queue
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.record import EpisodeReader, EpisodeRecorder, list_episodes
+from obeyed_core.record.catalog import summarize_episode
+from obeyed_core.record.writer import part_path
+from obeyed_core.types import VIEWS, SegInfo, View
+
+RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"
+#: What a grounded output's meta carries, so a later run can tell its own finished outputs apart.
+SOURCE_KEY = "grounded_from"
+#: Layers copied from the input; its old grounding (if any) is replaced, not copied.
+COPY_LAYERS: tuple[str, ...] = ("rgb", "depth", "seg", "calibration", "tf", "instruction", "action", "joint_states")
+
+
+@dataclass(frozen=True)
+class GroundingSpec:
+    """Backends by spec string (they must cross a process boundary) and the grounder configuration."""
+
+    segmenter: str = "sim"
+    vlm: str = "oracle"
+    depth: str = "sim"
+    config: GrounderConfig = field(default_factory=GrounderConfig)
+
+    def make(self) -> PerceptionGrounder:
+        return PerceptionGrounder(segmenter=self.segmenter, vlm=self.vlm, depth=self.depth, config=self.config)
+
+    def describe(self) -> dict[str, Any]:
+        return {"segmenter": self.segmenter, "vlm": self.vlm, "depth": self.depth, "config": asdict(self.config)}
+
+
+@dataclass
+class EpisodeResult:
+    """One grounded episode."""
+
+    source: Path
+    output: Path
+    frames: int
+    seconds: float
+    vlm_calls: int
+    vlm_label: str
+    rejected: bool
+    reason: str = ""
+
+
+@dataclass
+class BatchReport:
+    """What `ground_episodes` did. `frames_per_s` is frames grounded in this run over its wall time."""
+
+    episodes: int
+    frames: int
+    seconds: float
+    frames_per_s: float
+    skipped: list[Path]  # inputs whose finished output was already there (resumed runs)
+    results: list[EpisodeResult] = field(default_factory=list)
+    failed: list[tuple[Path, str]] = field(default_factory=list)
+    ignored: list[tuple[Path, str]] = field(default_factory=list)  # inputs that are not finished recordings
+    backend: str = "processes"  # "processes", "inline", "ray", or "none" when nothing was left to do
+    workers: int = 1
+
+    def text(self) -> str:
+        labels = sorted({r.vlm_label for r in self.results if r.vlm_label})
+        lines = [
+            f"grounded {self.episodes} episodes, {self.frames} frames in {self.seconds:.1f} s: "
+            f"{self.frames_per_s:.1f} frames/s ({self.backend}, {self.workers} workers"
+            + (f"; vlm: {', '.join(labels)}" if labels else "") + ")"
+            + (f"; {len(self.skipped)} already done, skipped" if self.skipped else ""),
+        ]
+        lines += [f"  rejected: {r.source.name}: {r.reason}" for r in self.results if r.rejected]
+        lines += [f"  ignored {p}: {why}" for p, why in self.ignored]
+        lines += [f"  FAILED {p}: {why}" for p, why in self.failed]
+        return "\n".join(lines)
+
+
+# --- one episode ---------------------------------------------------------------------------------------------
+def ground_episode(
+    source: str | Path,
+    output: str | Path,
+    *,
+    grounder: PerceptionGrounder | None = None,
+    spec: GroundingSpec | None = None,
+    on_frame: Callable[[int], None] | None = None,
+) -> EpisodeResult:
+    """Ground every frame of `source` into a new episode at `output` (an ".mcap" path that must not exist).
+
+    On any error the partial output is removed, so a failed episode is never mistaken for a finished one.
+    """
+    source, output = Path(source), Path(output)
+    if output.exists() or part_path(output).exists():
+        raise FileExistsError(f"{output} (or its .part) exists; ground_episode never overwrites")
+    spec = spec or GroundingSpec()
+    own = grounder is None
+    g = spec.make() if grounder is None else grounder
+    t0 = time.perf_counter()
+    try:
+        with EpisodeReader(source) as ep:
+            if ep.status != "ok" or ep.outcome is None:
+                raise ValueError(f"{source} is not a finished recording (recover it first)")
+            instruction = str(ep.meta.get("instruction") or "")
+            meta = {k: v for k, v in ep.meta.items() if k not in ("format", "start_time_ns")}
+            meta[SOURCE_KEY] = source.name
+            meta["grounding"] = {**spec.describe(), "vlm_label": g.vlm_label}
+            go = None
+            with EpisodeRecorder(output, meta) as rec:
+                final_ids = _final_seg_ids(ep)
+                for i in range(len(ep)):
+                    fr = ep.frame(i, include=COPY_LAYERS)
+                    for view in VIEWS:
+                        rv = fr.view(view)
+                        if rv.seg is not None and rv.seg_ids is None:
+                            rv.seg_ids = final_ids.get(view)
+                    obs = fr.observation()
+                    if i == 0:
+                        instruction = fr.instruction or instruction
+                        if not instruction:
+                            raise ValueError(f"{source.name}: no instruction to ground")
+                        go = g.start(instruction, obs)
+                    else:
+                        go = g.step(obs)
+                    rec.add_step(fr.stamp, obs, go, fr.action, T_world_tcp=fr.transforms.get("tcp"))
+                    if on_frame is not None:
+                        on_frame(1)
+                seconds = time.perf_counter() - t0
+                summary = {"frames": len(ep), "seconds": round(seconds, 3), "vlm_label": g.vlm_label,
+                           "vlm_calls": go.vlm_calls if go else 0, "rejected": bool(go and go.rejected),
+                           "reason": go.reason if go else ""}
+                rec.finish({**ep.outcome, "grounding": summary})
+            return EpisodeResult(source, output, len(ep), seconds, summary["vlm_calls"], g.vlm_label,
+                                 summary["rejected"], summary["reason"])
+    except BaseException:
+        # The recorder finishes a file on the way out of its block even on error: not a result to keep.
+        output.unlink(missing_ok=True)
+        part_path(output).unlink(missing_ok=True)
+        raise
+    finally:
+        if own:
+            g.close()
+
+
+def _final_seg_ids(ep: EpisodeReader) -> dict[View, dict[int, SegInfo]]:
+    """Each view's id map from the "segmentation" metadata the recorder writes at finish.
+
+    A fallback for a frame whose seg came without ids: when both views' maps change in one step the writer
+    logs two /segmentation_info messages at the same log time and the reader keeps only the first (the
+    base view's), so the wrist view's ids of step 0 are otherwise lost.
+    """
+    md = ep.metadata.get("segmentation")
+    if not md:
+        return {}
+    try:
+        views = json.loads(md["json"]) if "json" in md else {k: json.loads(v) for k, v in md.items()}
+        return {v: {int(d["id"]): SegInfo(str(d["name"]), d["kind"]) for d in views[v]} for v in VIEWS if v in views}
+    except (ValueError, KeyError, TypeError):
+        return {}
+
+
+def is_done(source: Path, output: Path, source_frames: int) -> bool:
+    """Whether `output` is a finished grounding of `source` (made by this module, every frame, an outcome)."""
+    if not output.exists():
+        return False
+    s = summarize_episode(output)
+    return (s.status == "ok" and s.outcome is not None and "grounding" in s.outcome
+            and s.meta.get(SOURCE_KEY) == source.name and s.frames == source_frames)
+
+
+# --- workers -------------------------------------------------------------------------------------------------
+_PROGRESS: Any = None  # this worker process's progress queue
+_GROUNDERS: dict[GroundingSpec, PerceptionGrounder] = {}
+
+
+def _init_worker(progress: Any) -> None:
+    global _PROGRESS
+    _PROGRESS = progress
+    with contextlib.suppress(Exception):  # one OpenCV thread per worker: the workers already fill the cores
+        import cv2
+
+        cv2.setNumThreads(1)
+
+
+def _cached_grounder(spec: GroundingSpec) -> PerceptionGrounder:
+    g = _GROUNDERS.get(spec)
+    if g is None:
+        g = _GROUNDERS[spec] = spec.make()
+    return g
+
+
+def _process_task(source: str, output: str, spec: GroundingSpec) -> EpisodeResult:
+    report = _PROGRESS.put if _PROGRESS is not None else None
+    return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec, on_frame=report)
+
+
+def _ray_task(source: str, output: str, spec: GroundingSpec, progress: Any) -> EpisodeResult:
+    _init_worker(None)
+    return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec,
+                          on_frame=progress.put if progress is not None else None)
+
+
+# --- scheduling ----------------------------------------------------------------------------------------------
+@dataclass
+class _Job:
+    source: Path
+    output: Path
+    frames: int
+
+
+def _plan(episodes_dir: Path, out_dir: Path) -> tuple[list[_Job], list[Path], list[tuple[Path, str]]]:
+    jobs: list[_Job] = []
+    skipped: list[Path] = []
+    ignored: list[tuple[Path, str]] = []
+    for s in list_episodes(episodes_dir):
+        if s.status != "ok" or s.outcome is None:
+            ignored.append((s.path, f"{s.status} recording; recover it with `obeyed episodes check --recover`"))
+            continue
+        if s.frames == 0:
+            ignored.append((s.path, "no frames"))
+            continue
+        output = out_dir / s.path.name
+        if is_done(s.path, output, s.frames):
+            skipped.append(s.path)
+            continue
+        if output.exists():
+            made_here = summarize_episode(output).meta.get(SOURCE_KEY) == s.path.name
+            if not made_here:
+                ignored.append((s.path, f"{output} exists and was not made by ground-episodes from it; "
+                                        "remove it to ground this episode"))
+                continue
+            output.unlink()  # ours but incomplete (an error, or a different input): redo it
+        part_path(output).unlink(missing_ok=True)  # a run killed mid-episode
+        jobs.append(_Job(s.path, output, s.frames))
+    return jobs, skipped, ignored
+
+
+def _drain(q: Any, bar: tqdm) -> None:
+    n = 0
+    with contextlib.suppress(queue.Empty, EOFError, OSError):
+        while True:
+            n += int(q.get_nowait())
+    if n:
+        bar.update(n)
+
+
+def _run_inline(jobs: list[_Job], spec: GroundingSpec, bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
+    g: PerceptionGrounder | None = None
+    try:
+        for job in jobs:
+            try:  # a grounder that cannot be built fails each episode, as it does in a worker process
+                g = g or spec.make()
+                yield job, ground_episode(job.source, job.output, grounder=g, spec=spec, on_frame=bar.update)
+            except Exception as e:
+                yield job, f"{type(e).__name__}: {e}"
+    finally:
+        if g is not None:
+            g.close()
+
+
+def _run_processes(jobs: list[_Job], spec: GroundingSpec, workers: int,
+                   bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
+    ctx = multiprocessing.get_context("spawn")  # no fork: the parent may hold threads (depth pool, viser)
+    progress = ctx.Queue()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(progress,)) as pool:
+        futures: dict[Future[EpisodeResult], _Job] = {
+            pool.submit(_process_task, str(j.source), str(j.output), spec): j for j in jobs}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            _drain(progress, bar)
+            for f in done:
+                exc = f.exception()
+                yield futures[f], f.result() if exc is None else f"{type(exc).__name__}: {exc}"
+    _drain(progress, bar)
+
+
+def _import_ray() -> Any:
+    """Ray, imported only when asked for: it is an optional extra."""
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError(f"--ray needs Ray, which is not installed ({e}); {RAY_EXTRA_HINT}") from None
+    return ray
+
+
+def _run_ray(jobs: list[_Job], spec: GroundingSpec, workers: int | None, address: str,
+             bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
+    ray = _import_ray()
+    from ray.util.queue import Queue as RayQueue
+
+    started = not ray.is_initialized()
+    if started:
+        if address == "local":  # a fresh single-machine cluster, sized like the process pool
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+        else:  # "auto" (the cluster this machine belongs to), "host:port" or "ray://host:port"
+            ray.init(address=address, log_to_driver=False)
+    try:
+        progress = RayQueue()
+        task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        refs = {task.remote(str(j.source), str(j.output), spec, progress): j for j in jobs}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+            _drain(progress, bar)
+            for ref in done:
+                try:
+                    yield refs[ref], ray.get(ref)
+                except Exception as e:  # RayTaskError wraps the worker's exception and traceback
+                    cause = getattr(e, "cause", None) or e
+                    yield refs[ref], f"{type(cause).__name__}: {cause}"
+        _drain(progress, bar)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def ground_episodes(
+    episodes_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    segmenter: str = "sim",
+    vlm: str = "oracle",
+    depth: str = "sim",
+    config: GrounderConfig | None = None,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> BatchReport:
+    """Ground every frame of every finished episode in `episodes_dir` into `out_dir` (one file per input).
+
+    Args:
+        episodes_dir: folder of recorded episodes (*.mcap).
+        out_dir: where the grounded episodes go (same file names); must not be `episodes_dir`.
+        segmenter, vlm, depth: backend specs as for PerceptionGrounder ("sim", "oracle", "openai:URL", ...).
+        config: GrounderConfig (mode, cross-view matcher, gate); the default config when None.
+        workers: local processes (default: the CPU count, at most one per episode); 0 grounds in this
+            process. With Ray, the CPUs of a local cluster (`ray_address="local"`).
+        ray_address: distribute episodes as Ray tasks: "local" (start a cluster here), "auto" (join the one
+            this machine is part of) or "host:port" / "ray://host:port". Every node needs obeyed-studio
+            installed and the two folders at the same paths (shared storage).
+        progress: a progress bar over frames and the throughput summary on stderr.
+
+    Worker processes are spawned, so a script that calls this must guard its entry point with
+    `if __name__ == "__main__":` (the `obeyed` command does).
+    """
+    t0 = time.perf_counter()
+    src, out = Path(episodes_dir), Path(out_dir)
+    if not src.is_dir():
+        raise NotADirectoryError(f"{src} is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    if src.resolve() == out.resolve():
+        raise ValueError("out_dir must differ from episodes_dir: grounded episodes keep the input file names")
+    if workers is not None and workers < 0:
+        raise ValueError(f"workers must be >= 0, got {workers}")
+    if ray_address is not None:
+        _import_ray()  # fail before touching any file
+    spec = GroundingSpec(segmenter, vlm, depth, config or GrounderConfig())
+    jobs, skipped, ignored = _plan(src, out)
+
+    if not jobs:
+        backend, n_workers = "none", 0
+    elif ray_address is not None:
+        backend, n_workers = "ray", workers or os.cpu_count() or 1
+    elif workers == 0 or (workers is None and len(jobs) <= 1):
+        backend, n_workers = "inline", 1
+    else:
+        backend, n_workers = "processes", max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+
+    results: list[EpisodeResult] = []
+    failed: list[tuple[Path, str]] = []
+    with tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="ground episodes",
+              disable=not progress) as bar:
+        if jobs:
+            if backend == "ray":
+                runs = _run_ray(jobs, spec, workers, str(ray_address), bar)
+            elif backend == "inline":
+                runs = _run_inline(jobs, spec, bar)
+            else:
+                runs = _run_processes(jobs, spec, n_workers, bar)
+            for job, res in runs:
+                if isinstance(res, EpisodeResult):
+                    results.append(res)
+                else:
+                    failed.append((job.source, res))
+    seconds = time.perf_counter() - t0
+    frames = sum(r.frames for r in results)
+    report = BatchReport(episodes=len(results), frames=frames, seconds=seconds,
+                         frames_per_s=frames / seconds if seconds > 0 else 0.0, skipped=skipped,
+                         results=results, failed=failed, ignored=ignored, backend=backend, workers=n_workers)
+    if progress:
+        print(report.text(), file=sys.stderr)
+    return report

@@ -26,9 +26,10 @@ BIN_WALL = 0.012
 # stream, which leaves about 42.5 degrees of vertical field of view.
 IMAGE_SIZE = (720, 540)  # width, height
 FOVY_DEG = 42.5
-# Over-the-shoulder base camera: behind and beside the robot base, looking at the workspace.
-BASE_CAMERA_EYE = np.array([-0.30, -0.55, 0.85])
-BASE_CAMERA_TARGET = np.array([0.72, 0.05, 0.0])
+# Over-the-shoulder base camera: behind, beside and above the robot base, looking at the workspace, so the
+# whole arm (base, upper arm, forearm, wrist, gripper) and every object are in view.
+BASE_CAMERA_EYE = np.array([-0.40, -0.60, 1.05])
+BASE_CAMERA_TARGET = np.array([0.72, 0.08, 0.0])
 CAMERA_NEAR, CAMERA_FAR = 0.02, 4.0
 
 CONTROL_HZ = 10.0  # the paper's control rate

@@ -376,7 +376,7 @@ BACKGROUNDS: tuple[str, ...] = ("none", "tablecloth", "backdrop", "papers", "tab
 BACKGROUND_MAX_Z = 0.002
 TABLECLOTH_Z = 0.001
 PAPER_Z0, PAPER_DZ = 0.0004, 0.0002  # papers are stacked a hair apart so overlaps do not z-fight
-BACKDROP_DISTANCE = 1.75  # metres from the base camera, horizontally: past the bin and the workspace
+BACKDROP_DISTANCE = 2.0  # metres from the base camera, horizontally: past the bin and the workspace
 BACKDROP_SIZE = (2.4, 1.8)  # width, height
 BACKDROP_Z = (-0.75, 1.05)  # bottom, top: stands on the floor behind the table
 

@@ -1,0 +1,268 @@
+"""`grounded-geometric`: a sim policy that sees only what the VLA sees, and acts on the geometry in it.
+
+Its inputs are the grounded views (masked colorized depth — decoded back to metres through the colormap,
+the way a VLA has to read it), the selections the grounding module made, the camera calibration and the
+proprioception. It never reads the simulator's ground truth. It is the project's own baseline that the
+grounded interface carries what a pick-and-place policy needs: the target's position, height and
+orientation from the masked depth, the bin from its mask, abstention when grounding rejected the
+instruction.
+
+Motion reuses the scripted expert's planner (straight TCP lines through IK at joint-speed limits); only
+the world it plans in is a perceived one, rebuilt from every grounded observation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from obeyed_core.geometry.camera import backproject
+from obeyed_core.geometry.colorize import TURBO_RGB
+from obeyed_core.sim.objects import GRASP_DEPTH, PAD_HEIGHT, ObjectSpec
+from obeyed_core.sim.scenarios import Scenario
+from obeyed_core.sim.ur10e import FINGER_STROKE
+from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
+
+#: Tallest object the policy plans to clear without seeing it (distractors are masked out of its view).
+UNSEEN_CLEARANCE_TOP = 0.26
+#: Target pixels a view needs before its estimate is trusted.
+MIN_POINTS = 150
+#: Wrist-view pixels of the target that make the wrist the better source (it looks straight down).
+WRIST_PREFERRED_POINTS = 1500
+
+_LUT_TREE = cKDTree(TURBO_RGB.astype(np.float32))
+
+
+def decode_depth(image: np.ndarray, mask: np.ndarray, range_m: tuple[float, float] = (0.0, 2.0)) -> np.ndarray:
+    """Metric depth (float32, 0 = unknown) of `mask`'s pixels, read back from a TURBO-colorized image.
+
+    The inverse of geometry.colorize for metric depth: nearest colormap entry, then the linear range map.
+    Resolution is the colormap's 256 steps (about 8 mm over 0–2 m).
+    """
+    out = np.zeros(image.shape[:2], np.float32)
+    idx = np.flatnonzero(mask.reshape(-1) & image.reshape(-1, 3).any(axis=1))
+    if len(idx) == 0:
+        return out
+    _, gray = _LUT_TREE.query(image.reshape(-1, 3)[idx].astype(np.float32))
+    lo, hi = range_m
+    out.reshape(-1)[idx] = hi - gray.astype(np.float32) * ((hi - lo) / 255.0)
+    return out
+
+
+def view_points(view: GroundedView, frame: CameraFrame, name: str, range_m: tuple[float, float]) -> np.ndarray:
+    """World points of the selected object `name` in one grounded view (N x 3, maybe empty)."""
+    marks = view.selection.marks.get(name, [])
+    if not marks:
+        return np.zeros((0, 3))
+    mask = view.proposals.mask_of(marks)
+    depth = decode_depth(view.image, mask, range_m)
+    return backproject(depth, frame.K, frame.T_world_cam, mask=mask)
+
+
+@dataclass
+class TargetEstimate:
+    """What the policy believes about the object it is to pick, in the world (robot base) frame."""
+
+    x: float
+    y: float
+    top: float
+    yaw: float  # direction of the narrow horizontal axis: the fingers close along it
+    width: float
+    source: str
+
+
+def estimate_target(points: np.ndarray, source: str) -> TargetEstimate | None:
+    """Centre, top and grasp axis from an object's visible surface points (the table is z = 0)."""
+    if len(points) < MIN_POINTS:
+        return None
+    z = points[:, 2]
+    top = float(np.percentile(z, 98))
+    # The band the pads will close on, and the top band for the centre: both seen well from above.
+    grasp_z = max(top - GRASP_DEPTH, PAD_HEIGHT / 2.0)
+    band = points[np.abs(z - grasp_z) < PAD_HEIGHT / 2.0]
+    upper = points[z >= top - 0.03]
+    core = upper if len(upper) >= 30 else points
+    cx, cy = (float(v) for v in np.median(core[:, :2], axis=0))
+    xy = (band if len(band) >= 30 else core)[:, :2] - [cx, cy]
+    evals, evecs = np.linalg.eigh(np.cov(xy.T) + 1e-9 * np.eye(2))
+    minor = evecs[:, 0]  # smallest spread: the narrow side, across which the fingers close
+    width = float(4.0 * math.sqrt(max(evals[0], 0.0)))
+    return TargetEstimate(cx, cy, top, math.atan2(minor[1], minor[0]), width, source)
+
+
+@dataclass
+class PerceivedWorld:
+    """The slice of SimWorld's interface the expert's planner reads, filled from grounded observations."""
+
+    target: str
+    bin_xy: tuple[float, float]
+    estimate: TargetEstimate
+    joint_positions: np.ndarray
+    gripper_closed: bool = False
+    lifted_z: float = 0.0  # median height of the target's visible points, for the "did it come up" check
+    start_z: float = 0.0
+    history: list[str] = field(default_factory=list)
+
+    @property
+    def object_names(self) -> list[str]:
+        return [self.target]
+
+    @property
+    def gripper_opening(self) -> float:
+        # The policy knows only the binary gripper command; the check it feeds treats closed as "holding".
+        return FINGER_STROKE / 2 if self.gripper_closed else 0.0
+
+    @property
+    def bin_xy_center(self) -> tuple[float, float]:
+        return self.bin_xy
+
+    def object_spec(self, name: str) -> ObjectSpec:
+        e = self.estimate
+        height = max(e.top, 0.03)
+        grasp = max(height - GRASP_DEPTH, min(PAD_HEIGHT / 2.0 + 0.005, height / 2.0))
+        return ObjectSpec(name=name, seen=True, shape="perceived", dimensions=(e.width, e.width, height),
+                          body_rgb=(0, 0, 0), label_rgb=(0, 0, 0), cap_rgb=(0, 0, 0), mass=0.3,
+                          grasp_height=grasp, grasp_width=min(e.width, 0.075))
+
+    def object_pose(self, name: str) -> np.ndarray:
+        """Bottom-centre pose with local y along the closing axis (the expert's grasp convention)."""
+        e = self.estimate
+        yaw = e.yaw - math.pi / 2  # local y = (cos yaw_e, sin yaw_e)
+        T = np.eye(4)
+        T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+        T[:3, 3] = [e.x, e.y, 0.0]
+        return T
+
+    def object_center(self, name: str) -> np.ndarray:
+        return np.array([self.estimate.x, self.estimate.y, self.lifted_z])
+
+
+def _planner_class():  # noqa: ANN202 - the expert module imports the SAPIEN world; load it on first use
+    from obeyed_core.sim.expert import ScriptedExpert
+
+    class PerceivedPlanner(ScriptedExpert):
+        """The expert's planner, with travel heights that also clear objects the policy cannot see."""
+
+        def _travel_z(self) -> float:
+            return max(super()._travel_z(), self._clear(UNSEEN_CLEARANCE_TOP))
+
+        def _carry_z(self, grasp_height: float) -> float:
+            return max(super()._carry_z(grasp_height), UNSEEN_CLEARANCE_TOP + 0.07 + grasp_height)
+
+        @staticmethod
+        def _clear(top: float) -> float:
+            from obeyed_core.sim.expert import CLEARANCE, FINGER_TIP_BELOW_TCP
+
+            return top + CLEARANCE + FINGER_TIP_BELOW_TCP
+
+    return PerceivedPlanner
+
+
+class GroundedGeometricPolicy:
+    """Pick the grounded target by its masked depth and drop it at the grounded bin; abstain on rejection.
+
+    Args:
+        range_m: the metric range the grounding module colorized depth over (GrounderConfig.depth_range_m).
+    """
+
+    name = "grounded-geometric"
+
+    def __init__(self, *, range_m: tuple[float, float] = (0.0, 2.0)) -> None:
+        self.range_m = range_m
+        self.done = False
+        self.abstained = False
+        self.reason = ""
+        self.info: dict = {}
+        self._planner = None
+        self._world: PerceivedWorld | None = None
+        self._instruction = ""
+
+    @property
+    def phase(self) -> str:
+        if self.abstained:
+            return "abstain"
+        return self._planner.phase if self._planner is not None else "idle"
+
+    def reset(self, instruction: str) -> None:
+        self._instruction = instruction
+        self._planner = _planner_class()()
+        self._world = None
+        self.done = self.abstained = False
+        self.reason = ""
+        self.info = {}
+
+    def act(self, grounded: GroundedObservation, obs: Observation) -> np.ndarray:
+        if self._planner is None:
+            raise RuntimeError("GroundedGeometricPolicy.act() before reset()")
+        q6 = np.asarray(obs.q[:6], float)
+        if self._world is None:
+            if grounded.rejected or not grounded.names:
+                return self._abstain(q6, grounded.reason or "grounding found no task object")
+            est = self._estimate(grounded, obs)
+            bin_xy = self._bin_xy(grounded, obs)
+            if est is None or bin_xy is None:
+                what = "the target" if est is None else "the bin"
+                return self._abstain(q6, f"{what} is not visible enough in the grounded views to act on")
+            self._world = PerceivedWorld(grounded.names[0], bin_xy, est, q6.copy(), lifted_z=est.top / 2,
+                                         start_z=est.top / 2)
+            scenario = Scenario(protocol="perceived", k=0, background="none", seed=0,
+                                instruction=self._instruction, target=grounded.names[0],
+                                queried=grounded.names[0], spatial=None, placements=[])
+            self._planner.reset(self._world, scenario)  # type: ignore[arg-type]
+        else:
+            self._update(grounded, obs)
+        action = self._planner.act(obs)
+        self._world.gripper_closed = bool(action[6] > 0.5)
+        self.done = self._planner.done
+        self.reason = self._planner.reason
+        e = self._world.estimate
+        self.info = {"phase": self.phase, "target_xy": [round(e.x, 4), round(e.y, 4)], "top": round(e.top, 4),
+                     "estimate_from": e.source}
+        return action
+
+    # --- perception -----------------------------------------------------------------------------------
+    def _abstain(self, q6: np.ndarray, why: str) -> np.ndarray:
+        self.done = self.abstained = True
+        self.reason = f"abstained: {why}"
+        return np.concatenate([q6, [0.0]])
+
+    def _points(self, grounded: GroundedObservation, obs: Observation, view: str, name: str) -> np.ndarray:
+        return view_points(grounded.view(view), obs.frame(view), name, self.range_m)  # type: ignore[arg-type]
+
+    def _estimate(self, grounded: GroundedObservation, obs: Observation) -> TargetEstimate | None:
+        target = grounded.names[0]
+        wrist = self._points(grounded, obs, "wrist", target)
+        if len(wrist) >= WRIST_PREFERRED_POINTS:
+            return estimate_target(wrist, "wrist")
+        base = self._points(grounded, obs, "base", target)
+        return estimate_target(base, "base") or estimate_target(wrist, "wrist")
+
+    def _bin_xy(self, grounded: GroundedObservation, obs: Observation) -> tuple[float, float] | None:
+        names = grounded.names[1:]
+        for view in ("base", "wrist"):
+            pts = np.concatenate([self._points(grounded, obs, view, n) for n in names]) if names else np.zeros((0, 3))
+            if len(pts) >= MIN_POINTS:
+                # The bin's rim is its highest ring: its centre is the middle of the rim's extent.
+                rim = pts[pts[:, 2] >= np.percentile(pts[:, 2], 80)]
+                lo, hi = np.percentile(rim[:, :2], 5, axis=0), np.percentile(rim[:, :2], 95, axis=0)
+                return float((lo[0] + hi[0]) / 2), float((lo[1] + hi[1]) / 2)
+        return None
+
+    def _update(self, grounded: GroundedObservation, obs: Observation) -> None:
+        """Refine the target from the wrist while approaching; afterwards only watch whether it rose."""
+        w = self._world
+        assert w is not None
+        w.joint_positions = np.asarray(obs.q[:6], float)
+        phase = self.phase
+        if phase in ("start", "approach", "descend", "regrasp"):
+            est = self._estimate(grounded, obs)
+            if est is not None and (est.source == "wrist" or w.estimate.source == "base"):
+                w.estimate = est
+        pts = self._points(grounded, obs, "base", w.target)
+        if len(pts) >= 30:
+            w.lifted_z = float(np.median(pts[:, 2]))
+            if phase in ("start", "approach", "descend"):
+                w.start_z = w.lifted_z

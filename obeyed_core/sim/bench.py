@@ -1,0 +1,99 @@
+"""`obeyed bench sim`: physics substep and two-camera render cost, as medians (DESIGN: numbers that matter
+are measured by a benchmark command, never asserted as wall-clock bounds in unit tests).
+
+Render = RGB + metric depth + stable-id segmentation for both cameras, including the conversion to numpy
+that every observation pays. One world serves every size (cameras are re-created per size), because the
+first frame of a process costs ~10 s of pipeline compilation (REFERENCE §8).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from obeyed_core.sim.expert import ScriptedExpert
+from obeyed_core.sim.scenarios import Scenario, sample_scenario
+from obeyed_core.sim.world import Shader, SimWorld, WorldConfig
+
+DEFAULT_SIZES: tuple[tuple[int, int], ...] = ((720, 540), (360, 270))
+WARMUP = 3
+#: The scene measured: the heaviest distractor level (7 distractors + target), a fixed seed.
+BENCH_SCENARIO = {"protocol": "distractors", "k": 7, "seed": 0}
+
+
+def _median_ms(fn: Callable[[], Any], n: int, warmup: int = WARMUP) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts) * 1000.0)
+
+
+def _physics_ms(world: SimWorld, scenario: Scenario) -> float:
+    """Median substep cost while the scripted expert picks the target: contacts, grasp and carry, not a
+    scene at rest (sleeping bodies make a still scene look several times cheaper)."""
+    world.reset(scenario)
+    expert = ScriptedExpert()
+    expert.reset(world, scenario)
+    per_step = []
+    while not expert.done:
+        world.set_targets(expert.act(None))
+        t0 = time.perf_counter()
+        world.step_control()
+        per_step.append((time.perf_counter() - t0) / world.substeps)
+    return float(np.median(per_step) * 1000.0)
+
+
+def bench_sim(
+    sizes: Sequence[tuple[int, int]] = DEFAULT_SIZES,
+    n: int = 30,
+    shader: Shader = "minimal",
+    *,
+    world: SimWorld | None = None,
+) -> dict[str, Any]:
+    """Median ms of one physics substep and of rendering both cameras at each size.
+
+    Returns {"physics_step_ms": float, "render_two_cameras_ms": {"WxH": float, ...}, "shader": str}; the
+    render is measured on the scene as the pick left it (8 objects, the target in the bin).
+    Pass `world` to reuse one already built (its shader is then what is measured).
+    """
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    if not sizes:
+        raise ValueError("need at least one camera size")
+    w0, h0 = sizes[0]
+    if world is None:
+        world = SimWorld(WorldConfig(width=w0, height=h0, shader=shader))
+    sc = BENCH_SCENARIO
+    scenario = sample_scenario(str(sc["protocol"]), k=int(sc["k"]), seed=int(sc["seed"]))
+    physics = _physics_ms(world, scenario)
+    render: dict[str, float] = {}
+    for w, h in sizes:
+        world.set_camera_size(w, h)
+        world.render()  # a new camera's first frame pays its own set-up
+        render[f"{w}x{h}"] = _median_ms(world.render, n)
+    return {"physics_step_ms": physics, "render_two_cameras_ms": render, "shader": world.config.shader}
+
+
+def print_sim_table(result: dict[str, Any], console: Any = None) -> None:
+    """A rich table of a bench_sim result (to stderr when the console is made so)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console(stderr=True)
+    table = Table(title=f"sim bench (shader: {result.get('shader', '?')}, medians)")
+    table.add_column("measure")
+    table.add_column("ms", justify="right")
+    table.add_column("rate", justify="right")
+    ms = float(result["physics_step_ms"])
+    table.add_row("physics substep", f"{ms:.3f}", f"{1000.0 / ms:,.0f} steps/s" if ms > 0 else "-")
+    for size, ms in result["render_two_cameras_ms"].items():
+        table.add_row(f"render base + wrist {size} (RGB + depth + seg)", f"{ms:.1f}",
+                      f"{1000.0 / ms:.1f} Hz" if ms > 0 else "-")
+    console.print(table)

@@ -1,0 +1,22 @@
+"""Shared fixtures. The SAPIEN world is built once per test process: its first frame costs ~10 s of
+pipeline compilation, and REFERENCE §8 advises one render decision (one scene) per process."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+import pytest
+
+if TYPE_CHECKING:
+    from obeyed_core.sim.world import SimWorld
+
+
+@pytest.fixture(scope="session")
+def sim_world(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimWorld]:
+    """One 720 x 540 minimal-shader SimWorld for the whole session; tests `reset()` it to their scenario."""
+    from obeyed_core.sim.world import SimWorld, WorldConfig
+
+    world = SimWorld(WorldConfig(width=720, height=540, shader="minimal",
+                                 assets_dir=tmp_path_factory.mktemp("robot_assets")))
+    yield world

@@ -1,0 +1,121 @@
+"""PerceptionGrounder on real sim renders: selections against ground truth, masking, rejection, gate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from obeyed_core.eval.grounding import gt_mask, iou, target_mask
+from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.sim.ik import solve_ik, tcp_pose
+from obeyed_core.sim.scenarios import sample_scenario
+
+pytestmark = pytest.mark.sim
+
+
+def _observe(world, protocol: str, seed: int, **kw):  # noqa: ANN001, ANN202
+    sc = sample_scenario(protocol, seed=seed, **kw)
+    world.reset(sc)
+    return sc, world.observe(sc.instruction)
+
+
+def _ground(obs, instruction: str, **cfg):  # noqa: ANN001, ANN202
+    g = PerceptionGrounder(config=GrounderConfig(**cfg))
+    try:
+        return g, g.start(instruction, obs)
+    finally:
+        g.close()
+
+
+def test_two_stage_selects_target_and_bin_and_masks_the_rest(sim_world) -> None:  # noqa: ANN001
+    sc, obs = _observe(sim_world, "distractors", seed=11, k=4)
+    _, g = _ground(obs, sc.instruction)
+    assert not g.rejected, g.reason
+    assert g.names[0] == sc.target and g.names[1] == "grey bin"
+    assert iou(target_mask(g.base, g.names), gt_mask(obs.base, sc.target)) > 0.95
+    bin_mask = g.base.proposals.mask_of(g.base.selection.marks["grey bin"])
+    assert iou(bin_mask, gt_mask(obs.base, "grey bin")) > 0.95
+    img = g.base.image
+    # Black everywhere outside target + bin + arm; the target's pixels carry colour.
+    assert not img[~g.base.keep_mask].any()
+    target_px = gt_mask(obs.base, sc.target)
+    assert (img[target_px].sum(axis=1) > 0).mean() > 0.95
+    others = [n for n in sc.names if n != sc.target]
+    for n in others:
+        assert not img[gt_mask(obs.base, n) & ~g.base.keep_mask].any()
+    assert g.base.policy_image.shape == (224, 224, 3) and g.base.policy_image.dtype == np.uint8
+    assert g.vlm_label == "sim oracle"
+
+
+def test_absent_target_is_rejected_with_a_reason(sim_world) -> None:  # noqa: ANN001
+    sc, obs = _observe(sim_world, "absent", seed=5)
+    _, g = _ground(obs, sc.instruction)
+    assert g.rejected
+    assert sc.queried in g.reason and "not in the base view" in g.reason
+    assert not g.base.selection.marks[g.names[0]]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_spatial_reference_picks_the_right_object(sim_world, seed: int) -> None:  # noqa: ANN001
+    sc, obs = _observe(sim_world, "spatial", seed=seed)
+    _, g = _ground(obs, sc.instruction)
+    assert not g.rejected, g.reason
+    assert iou(target_mask(g.base, g.names), gt_mask(obs.base, sc.target)) > 0.95, (sc.spatial, sc.target)
+
+
+def test_gate_keeps_vlm_calls_flat_on_a_static_scene(sim_world) -> None:  # noqa: ANN001
+    sc, obs = _observe(sim_world, "distractors", seed=3, k=7)
+    grounder = PerceptionGrounder(config=GrounderConfig(crossview="vlm"))
+    try:
+        first = grounder.start(sc.instruction, obs)
+        for _ in range(6):
+            g = grounder.step(obs)
+        assert g.vlm_calls == first.vlm_calls
+        assert not g.regrounded
+        assert g.base.selection.source == "tracked"
+        assert g.base.selection.marks == first.base.selection.marks
+    finally:
+        grounder.close()
+    ungated = PerceptionGrounder(config=GrounderConfig(crossview="vlm", gated=False))
+    try:
+        u0 = ungated.start(sc.instruction, obs)
+        for _ in range(3):
+            u = ungated.step(obs)
+        assert u.vlm_calls > u0.vlm_calls
+    finally:
+        ungated.close()
+
+
+def test_geometric_crossview_covers_target_in_wrist_view(sim_world) -> None:  # noqa: ANN001
+    sc, _ = _observe(sim_world, "distractors", seed=21, k=4)
+    # Hover the gripper above the target so it fills the wrist view (no VLM, no ground truth used).
+    T = sim_world.object_pose(sc.target)
+    res = solve_ik(tcp_pose((T[0, 3], T[1, 3], 0.38), 0.0), sim_world.joint_positions)
+    assert res.ok, res.reason
+    sim_world.set_targets(np.concatenate([res.q, [0.0]]))
+    for _ in range(20):
+        sim_world.step_control()
+    obs = sim_world.observe(sc.instruction)
+    gt = gt_mask(obs.wrist, sc.target)
+    assert gt.sum() > 2000, "target should be in the wrist view"
+    g_, g = _ground(obs, sc.instruction, crossview="geometric")
+    assert g.wrist.selection.source == "geometric"
+    assert iou(target_mask(g.wrist, g.names), gt) >= 0.8
+    assert g.vlm_calls == 2  # parse + base: the wrist needed no VLM call
+    _, gv = _ground(obs, sc.instruction, crossview="vlm")
+    assert iou(target_mask(gv.wrist, gv.names), gt) >= 0.8
+    assert gv.vlm_calls == 3
+
+
+@pytest.mark.parametrize("mode", ["single-stage", "rgb-only", "single-stage-rgb", "none"])
+def test_ablation_modes(sim_world, mode: str) -> None:  # noqa: ANN001
+    sc, obs = _observe(sim_world, "distractors", seed=8, k=1)
+    _, g = _ground(obs, sc.instruction, mode=mode)
+    if mode == "none":
+        assert np.array_equal(g.base.image, obs.base.rgb) and g.vlm_calls == 0
+        return
+    assert iou(target_mask(g.base, g.names), gt_mask(obs.base, sc.target)) > 0.95
+    keep = g.base.keep_mask
+    if "rgb" in mode:
+        assert np.array_equal(g.base.image[keep], obs.base.rgb[keep])
+    assert not g.base.image[~keep].any()

@@ -115,10 +115,6 @@ class PerceivedWorld:
         # The policy knows only the binary gripper command; the check it feeds treats closed as "holding".
         return FINGER_STROKE / 2 if self.gripper_closed else 0.0
 
-    @property
-    def bin_xy_center(self) -> tuple[float, float]:
-        return self.bin_xy
-
     def object_spec(self, name: str) -> ObjectSpec:
         e = self.estimate
         height = max(e.top, 0.03)

@@ -177,7 +177,7 @@ class ScriptedExpert:
                 self._retry("the object did not come up with the gripper")
                 return
             here = fk_tcp(self._q_cmd)[:3, 3]
-            bx, by = layout.BIN_CENTER
+            bx, by = w.bin_xy
             self._cartesian([here, np.array([bx, by, here[2]])], self._yaw, TRAVEL_SPEED, grip=1.0)
         elif phase == "lower":
             here = fk_tcp(self._q_cmd)[:3, 3]

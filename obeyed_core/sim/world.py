@@ -515,6 +515,11 @@ class SimWorld:
         return np.concatenate([self.joint_positions, [self._grip_cmd]])
 
     @property
+    def bin_xy(self) -> tuple[float, float]:
+        """Centre of the bin's floor, world x / y (where the expert drops what it carries)."""
+        return float(layout.BIN_CENTER[0]), float(layout.BIN_CENTER[1])
+
+    @property
     def tcp_pose(self) -> np.ndarray:
         """World-from-TCP 4x4 as simulated."""
         return self._tcp_link.entity_pose.to_transformation_matrix()

@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 
 from obeyed_core.geometry.colorize import grounded_image
-from obeyed_core.geometry.depth import DepthBackend, make_depth
+from obeyed_core.geometry.depth import DepthBackend, SensorDepth, make_depth
 from obeyed_core.geometry.resize import resize_with_pad
 from obeyed_core.grounding.geometric import GeometricMatchConfig, match_geometric
 from obeyed_core.grounding.spatial import resolve_spatial, spatial_word
@@ -166,7 +166,9 @@ class PerceptionGrounder:
         q = obs.q
         depth_job = None
         if cfg.mode not in ("rgb-only", "single-stage-rgb", "none"):
-            if cfg.parallel_depth:
+            # An estimator runs beside segmentation and grounding (the paper's faster variant); depth that
+            # comes with the frame has nothing to overlap, and a thread hand-off would only add latency.
+            if cfg.parallel_depth and not isinstance(self.depth, SensorDepth):
                 depth_job = self._pool.submit(self._depths, obs)
             else:
                 t = time.perf_counter()

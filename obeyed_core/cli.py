@@ -217,6 +217,16 @@ def cmd_bench_grounding(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_studio(args: argparse.Namespace) -> int:
+    from app.bench import bench_studio, print_studio_table
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    res = bench_studio(size=(w, h), windows=args.windows, seconds=args.seconds)
+    print_studio_table(res, _stderr_console())
+    _json_line({k: res[k] for k in ("base_hz", "wrist_hz", "studio_side_hz", "size")})
+    return 0
+
+
 def cmd_serve_grounding(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -278,6 +288,16 @@ def cmd_ground_episodes(args: argparse.Namespace) -> int:
     return 1 if r.failed else 0
 
 
+# --- studio -------------------------------------------------------------------------------------------
+def cmd_studio(args: argparse.Namespace) -> int:
+    from app.studio import run_studio
+
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    run_studio(host=args.host, port=args.port, api_port=args.api_port, vlm=args.vlm, policy=args.policy,
+               episodes_dir=Path(args.episodes), size=(w, h), block=True)
+    return 0
+
+
 # --- parser -------------------------------------------------------------------------------------------
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True,
@@ -293,6 +313,17 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="obeyed", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("studio", help="the studio: live grounding, teleop, recording, rollouts, mask correction")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="the viser UI; the web API listens on port + 1")
+    p.add_argument("--api-port", type=int, default=None)
+    p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
+    p.add_argument("--policy", default="expert", help="expert | grounded-geometric | openpi:HOST:PORT")
+    p.add_argument("--episodes", default="episodes", help="where every episode is recorded (MCAP)")
+    p.add_argument("--size", default="360x270",
+                   help="sim camera resolution WxH (360x270 keeps the live view at 10 Hz on 2 CPU cores)")
+    p.set_defaults(func=cmd_studio)
 
     p = sub.add_parser("doctor", help="check the Vulkan device, the sim, the browser and the optional extras")
     p.add_argument("--no-sim", action="store_true", help="skip building a sim world")
@@ -407,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="720x540")
     p.add_argument("--crossview", default="geometric", choices=["vlm", "geometric"])
     p.set_defaults(func=cmd_bench_grounding)
+
+    p = bench.add_parser("studio", help="live stream update rate per view in a real headless Chromium")
+    p.add_argument("--size", default="360x270")
+    p.add_argument("--windows", type=int, default=3)
+    p.add_argument("--seconds", type=float, default=5.0)
+    p.set_defaults(func=cmd_bench_studio)
 
     serve = sub.add_parser("serve", help="HTTP services").add_subparsers(dest="serve", required=True)
     p = serve.add_parser("grounding", help="the grounding module as an HTTP service (OpenAPI at /docs)")

@@ -199,6 +199,7 @@ class PerceptionGrounder:
         return GroundedObservation(
             base=views["base"], wrist=views["wrist"], names=list(self.names), rejected=self.rejected,
             reason=self.reason, regrounded=regrounded, vlm_calls=self.vlm_calls, vlm_label=self.vlm.label,
+            gate_reason="; ".join(f"{v}: {r}" for v, r in self.gate_reason.items() if r),
             timings=timings, q=None if q is None else np.asarray(q).copy(), instruction=self.instruction)
 
     def _depths(self, obs: Observation) -> dict[View, tuple[np.ndarray, bool]]:
@@ -233,6 +234,8 @@ class PerceptionGrounder:
         if cfg.crossview == "geometric" and not single:
             wrist_sel = match_geometric(obs.base, props["base"], base_sel, obs.wrist, props["wrist"],
                                         cfg.geometric)
+            if wrist.selection is not None:
+                wrist_sel = _carry_hidden(wrist_sel, base_sel, wrist.selected.carry(track_ids["wrist"]))
             wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
         elif force or regrounded or wrist.selection is None or fire_w:
             wrist_sel = (self._ground_single(obs.wrist, props["wrist"]) if single
@@ -290,6 +293,8 @@ class PerceptionGrounder:
         self._refs = refs
         som = draw_marks(wrist.rgb, wrist_props)
         hints = _hints_select(wrist_props)
+        hints["aliases"] = {n: base_props.labels[ids[0] - 1] for n, ids in base_sel.marks.items()
+                            if ids and base_props.labels[ids[0] - 1]}
         marks, raw = match_crossview(self.vlm, refs, som, wrist_props.marks, hints=hints)
         self._count(raw)
         return Selection({n: list(marks.get(n, [])) for n in base_sel.marks}, source=self.vlm.label, raw=raw)
@@ -324,6 +329,21 @@ class _Done:
 
     def result(self) -> dict:
         return self._value
+
+
+def _carry_hidden(projected: Selection, base_sel: Selection, tracked: Selection) -> Selection:
+    """Names hidden in the base view (the arm in front of a held object) keep their tracked wrist marks.
+
+    There is nothing to project when the base view cannot see an object, but the wrist view still can:
+    the object the gripper carries is the clearest thing in it.
+    """
+    marks, carried = dict(projected.marks), False
+    for n, ms in projected.marks.items():
+        if not ms and not base_sel.marks.get(n) and tracked.marks.get(n):
+            marks[n], carried = tracked.marks[n], True
+    if not carried:
+        return projected
+    return Selection(marks, source="geometric+tracked", confidence=projected.confidence)
 
 
 def _merge(new: Selection, tracked: Selection, prefer_tracked: set[str]) -> Selection:

@@ -62,7 +62,15 @@ def _make_openpi(arg: str, /, **options: Any) -> Policy:
     return OpenpiPolicy.from_spec(f"openpi:{arg}", **options)
 
 
-_REGISTRY: dict[str, PolicyFactory] = {"openpi": _make_openpi}
+def _make_geometric(arg: str, /, **options: Any) -> Policy:
+    from obeyed_core.policy.geometric import GroundedGeometricPolicy
+
+    if arg:
+        raise ValueError(f"grounded-geometric takes no argument, got {arg!r}")
+    return GroundedGeometricPolicy(**options)  # type: ignore[return-value]
+
+
+_REGISTRY: dict[str, PolicyFactory] = {"openpi": _make_openpi, "grounded-geometric": _make_geometric}
 
 
 def register_policy(prefix: str, factory: PolicyFactory | Callable[..., Policy], *, replace: bool = False) -> None:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.policy.base import Policy, make_policy, register_policy
+from obeyed_core.policy.base import Policy, make_policy
 from obeyed_core.types import GroundedObservation, Observation
 
 
@@ -66,16 +66,6 @@ class GroundedRunner:
             close()
 
 
-def _make_geometric(arg: str, /, **options: Any) -> Policy:
-    from obeyed_core.policy.geometric import GroundedGeometricPolicy
-
-    if arg:
-        raise ValueError(f"grounded-geometric takes no argument, got {arg!r}")
-    return GroundedGeometricPolicy(**options)  # type: ignore[return-value]
-
-
-register_policy("grounded-geometric", _make_geometric)
-
 SIM_POLICIES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
 
 
@@ -86,8 +76,7 @@ def make_sim_policy(spec: str, *, vlm: str = "oracle", segmenter: str = "sim", d
         from obeyed_core.sim.expert import ScriptedExpert
 
         return ScriptedExpert()
-    # The geometric baseline reads metric depth back from the grounded images, so it needs the
-    # geometric cross-view matcher's wrist selection only when the VLM one is not asked for.
+    # Geometric cross-view by default: metric sim depth makes the wrist selection a projection, no VLM call.
     cfg = config or GrounderConfig(crossview="geometric")
     policy = make_policy(spec, **options)
     return GroundedRunner(policy, PerceptionGrounder(segmenter=segmenter, vlm=vlm, depth=depth, config=cfg))

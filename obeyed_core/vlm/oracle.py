@@ -8,7 +8,8 @@ What it reads: the `hints` that prompts.py attaches to its messages (real backen
 
 - names:     {"task": "names", "instruction": str}                      -> rule parser (templated sim tasks)
 - select:    {"task": "select", "names": [...], "valid_ids": [...], "labels": {mark_id: name | None}}
-- crossview: {"task": "crossview", "names": [...], "valid_ids": [...], "labels": {wrist mark_id: name | None}}
+- crossview: {"task": "crossview", "names": [...], "valid_ids": [...], "labels": {wrist mark_id: name | None},
+             "aliases": {reference name: ground-truth label of its crop}}
 
 `labels` is the ground-truth name per mark (Proposals.labels, mark = index + 1). A requested name gets
 the marks whose label equals it (case and spacing ignored), or, failing that, whose label contains all of
@@ -61,7 +62,12 @@ class SimOracleVlm:
                 log.warning(
                     "%s: none of marks %s has a ground-truth label; answering [] for all", self.label, valid
                 )
-            return _fenced(answer_from_labels(names, labels, valid))
+            # Cross-view references carry their object's identity in the crop; for the oracle the grounding
+            # module passes it as `aliases` (reference name -> ground-truth label), e.g. "left object".
+            aliases = hints.get("aliases") or {}
+            lookup = [str(aliases.get(n, n)) for n in names]
+            found = answer_from_labels(lookup, labels, valid)
+            return _fenced({n: found.get(key, []) for n, key in zip(names, lookup, strict=True)})
         raise VlmError(f"{ORACLE_LABEL}: cannot answer a prompt without grounding hints (task={task!r})")
 
 

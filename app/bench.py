@@ -1,0 +1,72 @@
+"""`obeyed bench studio`: the live stream's update rate per view in a real headless Chromium.
+
+The studio runs the scripted expert; a MutationObserver on each live <img> counts `src` changes on the
+browser's clock (a new src = a new sim frame: viser does not resend identical images). Several windows
+are measured and their median reported, beside the studio-side rates from /api/status.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+from app.browser import chromium_context, free_port, live_image, rate_hz, record_src_changes
+
+
+def _api(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=10) as r:
+        return json.loads(r.read())
+
+
+def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0) -> dict:
+    from app.studio import run_studio
+
+    with tempfile.TemporaryDirectory(prefix="obeyed-bench-") as tmp:
+        studio = run_studio(host="127.0.0.1", port=free_port(), api_port=free_port(), size=size,
+                            episodes_dir=Path(tmp) / "episodes", block=False)
+        try:
+            with chromium_context() as ctx:
+                pg = ctx.new_page()
+                pg.goto(studio.url)
+                for v in ("Base", "Wrist"):
+                    live_image(pg, v).wait_for(timeout=90_000)
+                with contextlib.suppress(Exception):
+                    pg.locator("#webgl-software-rendering button").click(timeout=10_000)
+                pg.get_by_role("button", name="run", exact=True).click()
+                time.sleep(1.5)
+                rates: dict[str, list[float]] = {"base": [], "wrist": []}
+                server: list[dict] = []
+                for _ in range(windows):
+                    if _api(f"{studio.api_url}/api/status").get("mode") != "running":
+                        pg.get_by_role("button", name="reset", exact=True).click()
+                        time.sleep(1.0)
+                        pg.get_by_role("button", name="run", exact=True).click()
+                        time.sleep(1.5)
+                    times = record_src_changes(pg, [live_image(pg, "Base"), live_image(pg, "Wrist")], seconds)
+                    rates["base"].append(rate_hz(times[0]))
+                    rates["wrist"].append(rate_hz(times[1]))
+                    server.append(_api(f"{studio.api_url}/api/status").get("rates_hz", {}))
+        finally:
+            studio.stop()
+    return {"base_hz": float(np.median(rates["base"])), "wrist_hz": float(np.median(rates["wrist"])),
+            "windows": {k: [round(x, 2) for x in v] for k, v in rates.items()},
+            "studio_side_hz": server[-1] if server else {}, "size": f"{size[0]}x{size[1]}", "seconds": seconds}
+
+
+def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
+    from rich.table import Table
+
+    t = Table(title=f"studio live stream in headless Chromium ({res['size']} cameras, expert running)")
+    for col in ("view", "median Hz", "windows (Hz)", "target", "ratio"):
+        t.add_column(col, justify="right")
+    for v in ("base", "wrist"):
+        hz = res[f"{v}_hz"]
+        t.add_row(v, f"{hz:.2f}", ", ".join(f"{x:.1f}" for x in res["windows"][v]), "10.0", f"{hz / 10.0:.2f}")
+    console.print(t)
+    console.print(f"studio-side rates: {res['studio_side_hz']}")

@@ -1,0 +1,320 @@
+"""The live tab: base and wrist streams with switchable layers, the status panel, controls, teleop gizmo.
+
+A display thread waits for the session's snapshots and pushes every one to the browser as both camera
+images (JPEG at camera resolution, the operator's chosen layer each); the 3D robot, objects, frusta and
+grounded point cloud at the "3D view rate" (see SCENE_RATES for why it is low by default), and the status
+text twice a second. It never touches the world; every button goes through `LiveSession`'s command queue.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_layer
+from app.scene3d import Scene3D, grounded_cloud, pose_to_wxyz_pos
+from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
+from app.teleop import TeleopResult
+from obeyed_core.sim.objects import BACKGROUNDS
+from obeyed_core.sim.scenarios import (
+    DEFAULT_K,
+    PROTOCOLS,
+    SPATIAL_WORDS,
+    TEMPLATES,
+    object_phrase,
+    spatial_phrase,
+)
+from obeyed_core.types import VIEWS, View
+
+JPEG_QUALITY = 80
+CAMERA_PANEL_WIDTH = 380  # px: each camera panel (360 px images + padding), docked left side by side
+#: 3D view update rates the operator can pick. Each 3D update makes the browser redraw for ~250 ms (viser's
+#: settle window); in headless software WebGL a redraw takes ~120 ms of the page's only thread, so more than
+#: ~2 updates a second starve the camera streams there. With a GPU, pick 10 Hz.
+SCENE_RATES: dict[str, float] = {"10 Hz": 10.0, "5 Hz": 5.0, "2 Hz": 2.0, "1 Hz": 1.0, "off": 0.0}
+DEFAULT_SCENE_RATE = "1 Hz"
+DRAG_SCENE_RATE = 5.0  # while the operator drags the gizmo or the arm is moving to a teleop goal
+CLOUD_EVERY = 2  # 3D updates between point-cloud updates
+STATUS_PERIOD_S = 0.5  # status text refresh
+THUMB_EVERY = 4  # 3D updates between frustum thumbnails
+POLICY_CHOICES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
+
+
+def instruction_choices(objects: list[str]) -> list[str]:
+    """The paper's four templates, each filled with every object on the table and the spatial phrases."""
+    phrases = [object_phrase(n) for n in objects] + [spatial_phrase(w) for w in SPATIAL_WORDS]
+    return [t.format(obj=p) for p in phrases for t in TEMPLATES]
+
+
+@dataclass
+class ViewPanel:
+    """One camera panel: the layer dropdown and the image."""
+
+    view: View
+    layer: viser.GuiDropdownHandle
+    image: viser.GuiImageHandle
+    rate: RateMeter = field(default_factory=RateMeter)
+
+
+class LiveView:
+    """Builds the live GUI on `server` and keeps it in sync with `session` (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, session: LiveSession, scene: Scene3D,
+                 tabs: viser.GuiTabGroupHandle) -> None:
+        self.server, self.session, self.scene = server, session, scene
+        self._stop = threading.Event()
+        self._dirty = threading.Event()
+        self._dragging = False
+        self._drag_client: viser.ClientHandle | None = None
+        self._last_notice = 0.0
+        self._scene_version = -1
+        self._count = 0
+        self._count_3d = 0
+        self._last_3d = 0.0
+        self._force_3d = True  # next snapshot updates the 3D view whatever the rate (new scene, drag end)
+        self._last_status = 0.0
+        snap = session.latest()
+        blank = np.zeros((270, 360, 3), np.uint8) if snap is None else snap.obs.base.rgb
+        self.panels: dict[View, ViewPanel] = {}
+        self._docks: list[viser.PanelHandle] = []
+        # viser puts each new left dock at the innermost position: dock wrist first so base sits at the edge.
+        for view in reversed(VIEWS):
+            panel = server.gui.add_panel()
+            with panel.add_tab(f"{view} camera", viser.Icon.CAMERA):
+                layer = server.gui.add_dropdown(f"{view.capitalize()} layer", list(LAYER_LABELS.values()),
+                                                initial_value=LAYER_LABELS["selection"])
+                img = server.gui.add_image(blank, label=None, format="jpeg", jpeg_quality=JPEG_QUALITY)
+            panel.dock_left()
+            layer.on_update(lambda _e: self._dirty.set())
+            self.panels[view] = ViewPanel(view, layer, img)
+            self._docks.append(panel)
+        self.panels = {v: self.panels[v] for v in VIEWS}
+
+        @server.on_client_connect
+        def _(_client: viser.ClientHandle) -> None:
+            # viser 1.1 replays a late client's dock layout with the outer column at its default width
+            # whatever set_width said; a width sent after the replay sizes the two-column region (split
+            # evenly), so send it once the client has its layout.
+            threading.Timer(0.5, lambda: self._docks[0].set_width(2 * CAMERA_PANEL_WIDTH)).start()
+        with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
+            self._build_run_controls()
+            self.status_md = server.gui.add_markdown("*starting...*")
+        with tabs.add_tab("Scenario", viser.Icon.LAYOUT_GRID):
+            self._build_scenario_controls()
+        with tabs.add_tab("Teleop", viser.Icon.HAND_FINGER):
+            self._build_teleop_controls()
+        session.on_teleop.append(self._on_teleop_result)
+        session.on_episode_end.append(self._on_episode_end)
+        self._thread = threading.Thread(target=self._loop, name="obeyed-live-view", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------------------------------ controls
+    def _build_run_controls(self) -> None:
+        gui, s = self.server.gui, self.session
+        buttons = gui.add_button_group("Run", ("run", "pause", "step", "reset"))
+
+        @buttons.on_click
+        def _(e: viser.GuiEvent) -> None:
+            v = e.target.value
+            self._guard(e.client, {"run": s.run, "pause": s.pause, "step": s.step_once, "reset": s.reset}[v])
+
+        self.scene_rate = gui.add_dropdown("3D view rate", tuple(SCENE_RATES), initial_value=DEFAULT_SCENE_RATE,
+                                           hint="robot / objects / point cloud updates; 10 Hz needs a GPU browser")
+        self.policy_dd = gui.add_dropdown("Policy", POLICY_CHOICES, initial_value="expert")
+        self.policy_text = gui.add_text("Policy spec", s.policy_spec, hint="expert, or openpi:HOST:PORT")
+        apply = gui.add_button("Use policy")
+
+        @self.policy_dd.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.policy_text.value = self.policy_dd.value
+
+        @apply.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._guard(e.client, lambda: s.set_policy(self.policy_text.value))
+
+    def _build_scenario_controls(self) -> None:
+        gui, s = self.server.gui, self.session
+        c = s.choice
+        self.protocol = gui.add_dropdown("Protocol", PROTOCOLS, initial_value=c.protocol)
+        self.k = gui.add_number("k (distractors)", c.k if c.k is not None else DEFAULT_K[c.protocol], min=0, max=7,
+                                step=1)
+        self.background = gui.add_dropdown("Background", ("auto", *BACKGROUNDS),
+                                           initial_value=c.background or "auto")
+        self.seed = gui.add_number("Seed", c.seed, min=0, step=1)
+        load = gui.add_button("Load scenario", icon=viser.Icon.REFRESH)
+
+        @self.protocol.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.k.value = DEFAULT_K[self.protocol.value]
+
+        @load.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._guard(e.client, lambda: s.reset_scenario(self.scenario_choice()))
+
+        gui.add_markdown("**Instruction** (free text; the paper's templates below fill it)")
+        self.instruction = gui.add_text("Instruction", s.instruction)
+        self.template = gui.add_dropdown("Templates", ["(pick a template)"], initial_value="(pick a template)")
+        ground = gui.add_button("Ground now", icon=viser.Icon.TARGET)
+
+        @self.template.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            if self.template.value != "(pick a template)":
+                self.instruction.value = self.template.value
+
+        @ground.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._guard(e.client, lambda: s.ground_now(self.instruction.value))
+
+    def scenario_choice(self) -> ScenarioChoice:
+        bg = self.background.value
+        return ScenarioChoice(protocol=self.protocol.value, k=int(self.k.value),
+                              background=None if bg == "auto" else bg, seed=int(self.seed.value))
+
+    def _build_teleop_controls(self) -> None:
+        gui, s = self.server.gui, self.session
+        gui.add_markdown("Drag the gizmo at the gripper: the arm follows through IK at the control rate. "
+                         "An unreachable pose is refused; the arm stays and the gizmo snaps back.")
+        grip = gui.add_button_group("Gripper", ("open", "close"))
+
+        @grip.on_click
+        def _(e: viser.GuiEvent) -> None:
+            closed = e.target.value == "close"
+            self._guard(e.client, lambda: s.set_gripper(closed))
+
+        end = gui.add_button("End episode (save recording)", icon=viser.Icon.DEVICE_FLOPPY)
+
+        @end.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self._guard(e.client, s.end_episode)
+
+        self.teleop_md = gui.add_markdown("")
+        snap = s.latest()
+        wxyz, pos = pose_to_wxyz_pos(snap.tcp if snap is not None else np.eye(4))
+        self.gizmo = self.server.scene.add_transform_controls("/teleop/tcp_target", scale=0.25, wxyz=wxyz,
+                                                              position=pos, depth_test=False)
+
+        @self.gizmo.on_update
+        def _(e: viser.TransformControlsEvent) -> None:
+            if e.phase == "start":
+                self._dragging, self._drag_client = True, e.client
+            s.teleop_pose(self.gizmo_pose())
+            if e.phase == "end":
+                self._dragging = False
+                self._force_3d = True  # snap the gizmo back now if the last pose was refused
+                self._dirty.set()
+
+    def gizmo_pose(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = vtf.SO3(np.asarray(self.gizmo.wxyz, np.float64)).as_matrix()
+        T[:3, 3] = np.asarray(self.gizmo.position, np.float64)
+        return T
+
+    def _guard(self, client: viser.ClientHandle | None, fn: Callable[[], object]) -> None:
+        """Run an operator command; show its error as a notification instead of losing it in a log."""
+        try:
+            fn()
+            self._dirty.set()
+        except Exception as e:
+            self.session.status.message = f"{type(e).__name__}: {e}"
+            self._notify(client, "Command failed", f"{type(e).__name__}: {e}", color="red")
+
+    def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *, color: str = "red") -> None:
+        targets = [client] if client is not None else list(self.server.get_clients().values())
+        for c in targets:
+            c.add_notification(title, body, auto_close_seconds=5.0, color=color)  # type: ignore[arg-type]
+
+    def _on_teleop_result(self, res: TeleopResult) -> None:
+        if res.ok:
+            return
+        now = time.monotonic()
+        if now - self._last_notice > 2.0:  # a drag fires many poses; one notice per gesture is enough
+            self._last_notice = now
+            self._notify(self._drag_client, "Teleop: pose refused", res.message)
+
+    def _on_episode_end(self, path: object, outcome: dict) -> None:
+        ok = "success" if outcome.get("success") else "failure"
+        self._notify(None, f"Episode saved ({ok})", f"{path}\n{outcome.get('reason', '')}", color="blue")
+
+    # ------------------------------------------------------------------------------------------ display
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def layer_of(self, view: View) -> Layer:
+        return LABEL_TO_LAYER[self.panels[view].layer.value]
+
+    def _loop(self) -> None:
+        seq = 0
+        while not self._stop.is_set():
+            snap = self.session.wait_snapshot(seq, timeout=0.1)
+            if snap is None and (not self._dirty.is_set() or (snap := self.session.latest()) is None):
+                continue
+            self._dirty.clear()
+            seq = snap.seq
+            try:
+                self.show(snap)
+            except Exception as e:  # a display glitch must not stop the stream
+                self.session.status.message = f"display: {type(e).__name__}: {e}"
+
+    def show(self, snap: Snapshot) -> None:
+        """Push one snapshot to the browser."""
+        self._count += 1
+        g = snap.grounded
+        rejected = g.reason if g is not None and g.rejected else ""
+        for view, p in self.panels.items():
+            frame = snap.obs.frame(view)
+            layer = self.layer_of(view)
+            v = ViewLayers.from_grounded(frame.rgb, g.view(view) if g else None)
+            # Sent at camera resolution: the panel shows it ~400 px wide, so larger JPEGs would only cost
+            # the browser decode time (in headless software rendering that halves the update rate).
+            img = render_layer(v, layer, caption=f"{view} t={frame.stamp:.1f}s", rejected=rejected)
+            p.image.image = img
+            p.rate.tick()
+        if snap.scene_version != self._scene_version:
+            self._scene_version = snap.scene_version
+            self.scene.set_objects(snap.object_names)
+            self.scene.set_background(snap.background, snap.seed)
+            if snap.status.instruction:
+                self.instruction.value = snap.status.instruction
+            self.template.options = ["(pick a template)", *instruction_choices(snap.object_names)]
+            self.template.value = "(pick a template)"
+            self._force_3d = True
+        now = time.monotonic()
+        rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
+        if self._dragging or self.session.recorder_kind == "teleop" and not self.session.teleop.at_goal(snap.obs.q):
+            rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
+        if rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
+            self._last_3d, self._force_3d = now, False
+            self._count_3d += 1
+            self._show_3d(snap, clouds=self._count_3d % CLOUD_EVERY == 1)
+        if now - self._last_status >= STATUS_PERIOD_S:
+            self._last_status = now
+            st = snap.status
+            st.rates_hz.update({v: round(p.rate.rate(), 2) for v, p in self.panels.items()})
+            self.session.status.rates_hz.update({v: st.rates_hz[v] for v in VIEWS})
+            self.status_md.content = st.to_markdown()
+            self.teleop_md.content = f"**Teleop:** {st.message or 'ready'}  \n**Mode:** {st.mode}"
+
+    def _show_3d(self, snap: Snapshot, *, clouds: bool) -> None:
+        """Robot, objects, frusta, the gizmo (and the point clouds), in one atomic update: one browser redraw."""
+        g = snap.grounded
+        with self.server.atomic():
+            if clouds:
+                for view in VIEWS:
+                    pts, cols = grounded_cloud(snap.obs.frame(view), g, view) if g else (np.zeros((0, 3)), None)
+                    self.scene.update_cloud(view, pts, cols if cols is not None else np.zeros((0, 3), np.uint8))
+            self.scene.update_robot(snap.obs.q[:6], snap.finger)
+            self.scene.update_objects(snap.object_poses)
+            thumbs = self._count_3d % THUMB_EVERY == 1
+            for view in VIEWS:
+                frame = snap.obs.frame(view)
+                step = max(1, frame.width // 180)
+                self.scene.update_camera(view, frame, frame.rgb[::step, ::step].copy() if thumbs else None)
+            if not self._dragging:  # follow the arm; after a refused drag this is the snap-back
+                self.gizmo.wxyz, self.gizmo.position = pose_to_wxyz_pos(snap.tcp)

@@ -1,0 +1,236 @@
+"""The rollout browser tab: pick a recorded episode, scrub its timeline, see the same layers as live.
+
+Frames are decoded on demand (`EpisodeReader.frame`, one or two chunks each), so opening an episode
+costs its index, the joint / action series for the plots and one frame, whatever its length. The marks
+and selection layers are redrawn from the recorded proposals and grounding with the same code the live
+view uses; the policy layer is the recorded grounded image through openpi's resize-with-pad.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as vuplot
+
+from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
+from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
+from obeyed_core.sim.ur10e import JOINT_NAMES
+from obeyed_core.types import VIEWS, View
+
+NO_EPISODE = "(no episodes yet)"
+FRAME_LAYERS = ("rgb", "grounded", "proposals", "grounding", "joint_states", "action", "instruction")
+PLAYBACK_HZ = 10.0  # the recording's control rate
+SERIES_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#17becf")
+
+
+def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: View) -> ViewLayers:
+    """A recorded view as the inputs of `render_layer` (missing layers stay None)."""
+    rgb = rv.rgb if rv.rgb is not None else np.zeros((270, 360, 3), np.uint8)
+    vg = (grounding or {}).get("views", {}).get(view, {})
+    selection = {str(k): [int(m) for m in v] for k, v in vg.get("marks", {}).items()}
+    policy = resize_with_pad(rv.grounded, 224, 224) if rv.grounded is not None else None
+    return ViewLayers(rgb=rgb, proposals=rv.proposals, selection=selection, grounded=rv.grounded, policy=policy,
+                      source=str(vg.get("source", "")))
+
+
+def episode_markdown(path: Path, ep: EpisodeReader) -> str:
+    """The metadata panel: scenario, seed, policy, VLM, outcome, frames."""
+    m, o = ep.meta, ep.outcome or {}
+    sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
+    outcome = ("success" if o.get("success") else "failure") if o else "unfinished (crashed recording?)"
+    lines = [
+        f"**File:** `{path.name}` ({ep.status})  ",
+        f"**Instruction:** {m.get('instruction', '-')}  ",
+        f"**Scenario:** {m.get('protocol', sc.get('protocol', '?'))} k={m.get('k', '?')} "
+        f"bg={m.get('background', '?')} seed={m.get('seed', '?')}  ",
+        f"**Target:** {m.get('target', '-')}  ",
+        f"**Policy:** {m.get('policy', '?')} ({m.get('controller', '?')}) | **VLM:** {m.get('vlm', '?')}  ",
+        f"**Outcome:** {outcome}: {o.get('reason', '')} (ended by {o.get('ended_by', '?')})  ",
+        f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
+    ]
+    return "\n".join(lines)
+
+
+@dataclass
+class OpenEpisode:
+    path: Path
+    reader: EpisodeReader
+    open_s: float  # wall time to open: index + series + first frame (NaN while opening)
+
+
+class RolloutBrowser:
+    """The "Rollouts" tab (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, episodes_dir: Path, tabs: viser.GuiTabGroupHandle) -> None:
+        self.server = server
+        self.episodes_dir = Path(episodes_dir)
+        self.current: OpenEpisode | None = None
+        self._lock = threading.RLock()
+        self._playing = threading.Event()
+        self._stop = threading.Event()
+        self._plots: list[viser.GuiUplotHandle] = []
+        gui = server.gui
+        with tabs.add_tab("Rollouts", viser.Icon.MOVIE):
+            self.episode_dd = gui.add_dropdown("Episode", [NO_EPISODE], initial_value=NO_EPISODE)
+            refresh = gui.add_button("Refresh catalog", icon=viser.Icon.REFRESH)
+            self.meta_md = gui.add_markdown("*Pick an episode.*")
+            self.layer = gui.add_dropdown("Rollout layer", list(LAYER_LABELS.values()),
+                                          initial_value=LAYER_LABELS["selection"])
+            self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
+            self.controls = gui.add_button_group("Playback", ("<", "play", "pause", ">"))
+            self.time_md = gui.add_markdown("")
+            blank = np.zeros((270, 360, 3), np.uint8)
+            self.images: dict[View, viser.GuiImageHandle] = {
+                v: gui.add_image(blank, label=f"{v} (recorded)", format="jpeg", jpeg_quality=85) for v in VIEWS}
+            self._plot_folder = gui.add_folder("Joint states and actions")
+
+        @refresh.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.refresh()
+
+        @self.episode_dd.on_update
+        def _(e: viser.GuiEvent) -> None:
+            if self.episode_dd.value != NO_EPISODE:
+                try:
+                    self.open(self.episodes_dir / self.episode_dd.value)
+                except Exception as ex:
+                    self.meta_md.content = f"**Cannot open** `{self.episode_dd.value}`: {type(ex).__name__}: {ex}"
+
+        @self.slider.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.show(int(self.slider.value))
+
+        @self.layer.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.show(int(self.slider.value))
+
+        @self.controls.on_click
+        def _(e: viser.GuiEvent) -> None:
+            v = e.target.value
+            if v == "play":
+                self._playing.set()
+            elif v == "pause":
+                self._playing.clear()
+            else:
+                self._playing.clear()
+                self.step(-1 if v == "<" else 1)
+
+        self._thread = threading.Thread(target=self._play_loop, name="obeyed-rollout-play", daemon=True)
+        self._thread.start()
+        self.refresh()
+
+    # ------------------------------------------------------------------------------------------ catalog
+    def refresh(self) -> list[str]:
+        """Re-read the catalog into the dropdown (newest first); keeps the selection when it still exists."""
+        names: list[str] = []
+        if self.episodes_dir.is_dir():
+            rows = [e for e in list_episodes(self.episodes_dir) if e.status != "corrupt"]
+            names = [e.path.name for e in sorted(rows, key=lambda e: e.path.stat().st_mtime, reverse=True)]
+        keep = self.episode_dd.value
+        self.episode_dd.options = names or [NO_EPISODE]
+        if keep in names:
+            self.episode_dd.value = keep
+        return names
+
+    # ------------------------------------------------------------------------------------------ opening
+    def open(self, path: Path) -> OpenEpisode:
+        """Open one episode: index, plots, metadata, frame 0."""
+        t0 = time.perf_counter()
+        self._playing.clear()
+        reader = EpisodeReader(path)
+        with self._lock:
+            if self.current is not None:
+                self.current.reader.close()
+            self.current = OpenEpisode(Path(path), reader, float("nan"))  # open_s is set once frame 0 shows
+            n = len(reader)
+            self.meta_md.content = episode_markdown(Path(path), reader)
+            self._build_plots(reader)
+            self.slider.max = max(1, n - 1)
+            self.slider.disabled = n <= 1
+            if int(self.slider.value) != 0:
+                self.slider.value = 0  # its callback draws frame 0
+            else:
+                self.show(0)
+            self.current.open_s = time.perf_counter() - t0
+        return self.current
+
+    def _build_plots(self, reader: EpisodeReader) -> None:
+        for p in self._plots:
+            p.remove()
+        self._plots = []
+        names = [*(n.replace("_joint", "") for n in JOINT_NAMES), "gripper"]
+        with self._plot_folder:
+            for title, (t, vals) in (("joint states (rad; gripper 0/1)", reader.joint_series()),
+                                     ("actions: joint targets (rad; gripper 0/1)", reader.action_series())):
+                if len(t) < 2 or vals.ndim != 2 or vals.shape[1] == 0:
+                    continue
+                cols = vals.shape[1]
+                series: list[vuplot.Series] = [vuplot.Series(label="t (s)")]
+                series += [vuplot.Series(label=names[i] if i < len(names) else f"dim {i}",
+                                         stroke=SERIES_COLORS[i % len(SERIES_COLORS)], width=1.5)
+                           for i in range(cols)]
+                data = (np.asarray(t, np.float64), *(np.nan_to_num(vals[:, i]) for i in range(cols)))
+                self._plots.append(self.server.gui.add_uplot(
+                    data, tuple(series), title=title, aspect=1.6,
+                    scales={"x": vuplot.Scale(time=False)},  # seconds since the episode start, not dates
+                    axes=(vuplot.Axis(label="t (s)"), vuplot.Axis(label="rad"))))
+
+    # ------------------------------------------------------------------------------------------ frames
+    def frame(self, i: int) -> EpisodeFrame | None:
+        with self._lock:
+            if self.current is None or len(self.current.reader) == 0:
+                return None
+            i = int(np.clip(i, 0, len(self.current.reader) - 1))
+            return self.current.reader.frame(i, include=FRAME_LAYERS)
+
+    def show(self, i: int) -> None:
+        """Draw frame `i` in the chosen layer for both views."""
+        fr = self.frame(i)
+        if fr is None:
+            return
+        layer = LABEL_TO_LAYER[self.layer.value]
+        g = fr.grounding or {}
+        rejected = str(g.get("reason", "")) if g.get("rejected") else ""
+        for view in VIEWS:
+            v = recorded_layers(fr.view(view), fr.grounding, view)
+            self.images[view].image = render_layer(v, layer, caption=f"{view} #{fr.index} t={fr.stamp:.1f}s",
+                                                   rejected=rejected)
+        q = "" if fr.q is None else ", ".join(f"{v:+.2f}" for v in fr.q)
+        a = "" if fr.action is None else ", ".join(f"{v:+.2f}" for v in fr.action)
+        n = len(self.current.reader) if self.current else 0
+        self.time_md.content = f"**Frame** {fr.index} / {n - 1}, t = {fr.stamp:.1f} s  \n**q:** [{q}]  \n**action:** [{a}]"
+
+    def step(self, delta: int) -> None:
+        if self.current is None:
+            return
+        n = len(self.current.reader)
+        self.slider.value = int(np.clip(int(self.slider.value) + delta, 0, max(0, n - 1)))
+
+    def _play_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._playing.wait(0.2):
+                continue
+            t0 = time.monotonic()
+            if self.current is not None:
+                n = len(self.current.reader)
+                if int(self.slider.value) >= n - 1:
+                    self._playing.clear()
+                else:
+                    self.slider.value = int(self.slider.value) + 1  # the slider's callback draws it
+            time.sleep(max(0.0, 1.0 / PLAYBACK_HZ - (time.monotonic() - t0)))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._playing.clear()
+        self._thread.join(2.0)
+        with self._lock:
+            if self.current is not None:
+                self.current.reader.close()
+                self.current = None

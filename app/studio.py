@@ -1,0 +1,161 @@
+"""`obeyed studio`: the sim world, the grounding module, a viser UI and the FastAPI app in one process.
+
+Threads: the live session's control loop (owns SAPIEN), the live view's display loop, the rollout
+player, viser's own server, and uvicorn serving the FastAPI app on `api_port` (default port + 1).
+Everything binds 127.0.0.1 unless `host` says otherwise: the studio drives a robot and has no auth.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+import viser
+
+from app.live import LiveView
+from app.rollouts import RolloutBrowser
+from app.scene3d import Scene3D
+from app.server import create_app
+from app.session import LiveSession, ScenarioChoice
+from obeyed_core.pipeline import PerceptionGrounder
+from obeyed_core.sim.ur10e import write_robot_assets
+from obeyed_core.sim.world import SimWorld, WorldConfig, default_assets_dir
+
+DEFAULT_SCENARIO = ScenarioChoice(protocol="distractors", k=4, background=None, seed=0)
+
+
+@dataclass
+class Studio:
+    """A running studio; `stop()` ends every thread and finishes any open recording."""
+
+    server: viser.ViserServer
+    session: LiveSession
+    live: LiveView
+    rollouts: RolloutBrowser
+    api: uvicorn.Server
+    url: str
+    api_url: str
+    episodes_dir: Path
+    _api_thread: threading.Thread = field(repr=False)
+    _stopped: bool = field(default=False, repr=False)
+
+    def status_json(self) -> dict[str, Any]:
+        """The live status as /api/status serves it."""
+        snap = self.session.latest()
+        st = (snap.status if snap is not None else self.session.status).to_json()
+        st["rates_hz"] = dict(self.session.status.rates_hz)
+        st["url"], st["api_url"] = self.url, self.api_url
+        st["episodes_dir"] = str(self.episodes_dir)
+        return st
+
+    def wait(self) -> None:
+        """Block until Ctrl-C, then stop."""
+        try:
+            while not self._stopped:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    def stop(self) -> None:
+        if self._stopped:
+            return
+        self._stopped = True
+        self.live.stop()
+        self.rollouts.stop()
+        self.session.stop()
+        self.api.should_exit = True
+        self._api_thread.join(5.0)
+        with contextlib.suppress(Exception):
+            self.server.stop()
+        with contextlib.suppress(Exception):
+            self.session.grounder.close()
+
+
+def _start_api(studio_state: Any, host: str, port: int) -> tuple[uvicorn.Server, threading.Thread]:
+    config = uvicorn.Config(create_app(studio_state), host=host, port=port, log_level="warning",
+                            access_log=False, lifespan="off")
+    api = uvicorn.Server(config)
+    thread = threading.Thread(target=api.run, name="obeyed-api", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10.0
+    while not api.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError(f"the FastAPI app did not start on {host}:{port} (port in use?)")
+        time.sleep(0.05)
+    return api, thread
+
+
+class _LateState:
+    """What create_app reads before the Studio object exists (set right after)."""
+
+    def __init__(self, episodes_dir: Path) -> None:
+        self.episodes_dir = episodes_dir
+        self.studio: Studio | None = None
+
+    def status_json(self) -> dict[str, Any]:
+        return self.studio.status_json() if self.studio is not None else {"starting": True}
+
+
+def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | None = None, vlm: str = "oracle",
+               policy: str = "expert", episodes_dir: Path = Path("episodes"), size: tuple[int, int] = (360, 270),
+               block: bool = True, scenario: ScenarioChoice | None = None,
+               max_steps: int | None = None) -> Studio:
+    """Start the studio and print its URLs; with `block` wait for Ctrl-C (then stop), else return it running.
+
+    Args:
+        host / port: the viser UI; the FastAPI app listens on host:`api_port` (default port + 1).
+        vlm: grounding VLM spec ("oracle" = the sim oracle, "openai:URL#model", "hf:PATH").
+        policy: "expert" (scripted expert) or "openpi:HOST:PORT".
+        episodes_dir: where every episode's MCAP file goes (created when missing).
+        size: camera resolution (width, height) of both sim cameras; also what is recorded.
+        scenario: the scenario loaded at start (default distractors, k=4, seed 0).
+        max_steps: cut episodes after this many 0.1 s steps (default: the session's 600).
+    """
+    episodes_dir = Path(episodes_dir)
+    episodes_dir.mkdir(parents=True, exist_ok=True)
+    api_port = port + 1 if api_port is None else api_port
+    world = SimWorld(WorldConfig(width=int(size[0]), height=int(size[1])))
+    grounder = PerceptionGrounder(segmenter="sim", vlm=vlm, depth="sim")
+    kw = {} if max_steps is None else {"max_steps": max_steps}
+    session = LiveSession(world, grounder, episodes_dir=episodes_dir, policy=policy, **kw)
+    session.start(scenario or DEFAULT_SCENARIO)
+
+    server = viser.ViserServer(host=host, port=port, label="OBEYED Studio", verbose=False)
+    server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(40, 90, 200))
+    server.gui.main_panel.dock_right()
+    server.gui.main_panel.set_width(430)
+    # From the front right: the arm, the workspace and the bin in view, the base camera behind the robot.
+    server.initial_camera.position = (1.55, -1.15, 1.0)
+    server.initial_camera.look_at = (0.4, 0.08, 0.15)
+    urdf = write_robot_assets(world.config.assets_dir or default_assets_dir())
+    scene = Scene3D(server, urdf)
+    tabs = server.gui.add_tab_group()
+    live = LiveView(server, session, scene, tabs)
+    rollouts = RolloutBrowser(server, episodes_dir, tabs)
+    session.on_episode_end.append(lambda _p, _o: rollouts.refresh())
+    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    with tabs.add_tab("Masks", viser.Icon.BRUSH):
+        server.gui.add_markdown(
+            f"Correct segmentation masks of recorded episodes and export training data on the "
+            f"[mask-correction page](http://{shown_host}:{api_port}/annotate) (opens in a new tab).")
+
+    state = _LateState(episodes_dir)
+    api, api_thread = _start_api(state, host, api_port)
+    studio = Studio(server=server, session=session, live=live, rollouts=rollouts, api=api,
+                    url=f"http://{shown_host}:{port}", api_url=f"http://{shown_host}:{api_port}",
+                    episodes_dir=episodes_dir, _api_thread=api_thread)
+    state.studio = studio
+    print(f"OBEYED Studio: {studio.url}  (VLM: {grounder.vlm_label}; policy: {session.status.policy})")
+    print(f"  masks: {studio.api_url}/annotate")
+    print(f"  API: {studio.api_url}/api/status  {studio.api_url}/api/episodes  {studio.api_url}/healthz")
+    print(f"  episodes: {episodes_dir.resolve()}")
+    if block:
+        studio.wait()
+    return studio

@@ -1,0 +1,86 @@
+"""IK teleoperation: a TCP pose from the browser gizmo becomes joint targets, or a clear refusal.
+
+Kept free of viser and SAPIEN so the rules are testable alone: `request` solves IK (the library's
+closed-form `solve_ik`, branch nearest the current joints) and refuses poses that are out of reach,
+below the table, or that would flip the arm to another IK branch; a refusal leaves the goal, and so the
+arm, where it was. `next_target` walks the commanded joints towards the goal at most the UR10e's joint
+speed per control step (REFERENCE §7), so a fast drag moves the arm smoothly at the control rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from obeyed_core.sim import layout
+from obeyed_core.sim.ik import solve_ik
+from obeyed_core.sim.ur10e import MAX_VELOCITY, fk_tcp
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """Refusal thresholds and the per-step speed limit."""
+
+    min_tcp_z: float = 0.01  # m above the table top: lower targets would drive the fingers into it
+    max_joint_jump: float = 1.5  # rad: a larger change on one joint means IK switched branch (arm flip)
+    control_dt: float = 1.0 / layout.CONTROL_HZ
+
+
+@dataclass
+class TeleopResult:
+    """Outcome of one gizmo pose: `ok` and the joint goal, or why it was refused (goal unchanged)."""
+
+    ok: bool
+    goal: np.ndarray  # (6,) joint goal now in force
+    message: str = ""
+
+
+class TeleopController:
+    """Turns TCP poses into a joint goal and per-step joint + gripper targets."""
+
+    def __init__(self, config: TeleopConfig | None = None) -> None:
+        self.config = config or TeleopConfig()
+        self.goal: np.ndarray | None = None  # (6,) joints; None = hold wherever the arm is
+        self.gripper = 0.0  # 0 open, 1 closed (the paper's binary gripper)
+        #: Last commanded joints: stepping from these (not the measured, gravity-sagged joints) keeps a
+        #: held pose from creeping.
+        self.cmd: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.goal, self.gripper, self.cmd = None, 0.0, None
+
+    def request(self, T_world_tcp: np.ndarray, q_now: np.ndarray) -> TeleopResult:
+        """Solve IK for a TCP pose (world = robot base frame); refuse without moving on any failure."""
+        q_now = np.asarray(q_now, np.float64)[:6]
+        held = self.goal if self.goal is not None else q_now.copy()
+        T = np.asarray(T_world_tcp, np.float64)
+        z = float(T[2, 3])
+        if z < self.config.min_tcp_z:
+            return TeleopResult(False, held, f"unreachable: TCP {z * 100:.1f} cm is below the table top "
+                                             f"(min {self.config.min_tcp_z * 100:.0f} cm); arm not moved")
+        res = solve_ik(T, self.goal if self.goal is not None else q_now)
+        if not res.ok:
+            return TeleopResult(False, held, f"unreachable: {res.reason}; arm not moved")
+        jump = float(np.max(np.abs(res.q - q_now)))
+        if jump > self.config.max_joint_jump:
+            return TeleopResult(False, held, f"refused: reaching that pose would swing a joint by "
+                                             f"{np.degrees(jump):.0f} deg (another IK branch); arm not moved")
+        self.goal = np.asarray(res.q, np.float64).copy()
+        return TeleopResult(True, self.goal.copy())
+
+    def next_target(self, q_now: np.ndarray) -> np.ndarray:
+        """The 7-d target for this control step: joints one speed-limited step towards the goal + gripper."""
+        base = self.cmd if self.cmd is not None else np.asarray(q_now, np.float64)[:6]
+        goal = self.goal if self.goal is not None else base
+        step = MAX_VELOCITY * self.config.control_dt
+        self.cmd = base + np.clip(goal - base, -step, step)
+        return np.concatenate([self.cmd, [self.gripper]])
+
+    def at_goal(self, q_now: np.ndarray, tol: float = 1e-2) -> bool:
+        return self.goal is None or bool(np.max(np.abs(np.asarray(q_now)[:6] - self.goal)) < tol)
+
+    @staticmethod
+    def tcp_pose(q6: np.ndarray) -> np.ndarray:
+        """Where the gizmo snaps back to: the TCP of the given joints."""
+        return fk_tcp(np.asarray(q6, np.float64)[:6])

@@ -1,0 +1,106 @@
+"""The live session on the real SAPIEN world: teleop refusals leave the arm, every episode becomes one MCAP file."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.session import LiveSession, ScenarioChoice
+from obeyed_core.pipeline import PerceptionGrounder
+from obeyed_core.record import EpisodeReader, list_episodes
+from obeyed_core.sim.world import SimWorld
+
+pytestmark = pytest.mark.sim
+
+
+def _until(cond: Callable[[], bool], timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError("condition not met in time")
+        time.sleep(0.02)
+
+
+@pytest.fixture(scope="module")
+def session(sim_world: SimWorld, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSession]:
+    s = LiveSession(sim_world, PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim"),
+                    episodes_dir=tmp_path_factory.mktemp("episodes"), realtime=False)
+    s.start(ScenarioChoice(protocol="distractors", k=1, seed=3))
+    yield s
+    s.stop()
+    s.grounder.close()
+
+
+def _ticks(s: LiveSession, n: int) -> None:
+    start = s.step
+    _until(lambda: s.step >= start + n)
+
+
+def test_first_snapshot_is_grounded_by_the_sim_oracle(session: LiveSession) -> None:
+    snap = session.latest()
+    assert snap is not None and snap.grounded is not None
+    assert snap.status.vlm == "sim oracle" and snap.status.instruction == session.scenario.instruction
+    assert snap.grounded.names[0] == session.scenario.target
+    assert snap.grounded.base.selection.marks[session.scenario.target]  # the target is selected in the base view
+
+
+def test_unreachable_teleop_pose_leaves_the_arm_and_records_nothing(session: LiveSession) -> None:
+    session.reset()
+    _ticks(session, 3)
+    q0 = session.call(lambda: session.world.joint_positions.copy())
+    far = np.eye(4)
+    far[:3, 3] = (2.5, 0.0, 0.3)
+    res = session.teleop_pose_now(far)
+    assert not res.ok and "unreachable" in res.message
+    _ticks(session, 5)
+    q1 = session.call(lambda: session.world.joint_positions.copy())
+    np.testing.assert_allclose(q1, q0, atol=2e-3)
+    assert session.recorder is None and "unreachable" in session.status.message
+
+
+def test_teleop_moves_the_arm_and_becomes_one_episode(session: LiveSession) -> None:
+    session.reset()
+    tcp0 = session.call(lambda: np.asarray(session.world.tcp_pose).copy())
+    target = tcp0.copy()
+    target[:3, 3] += (0.0, 0.06, 0.04)
+    assert session.teleop_pose_now(target).ok
+    session.set_gripper(True)
+    _ticks(session, 12)
+    tcp1 = session.call(lambda: np.asarray(session.world.tcp_pose).copy())
+    assert np.linalg.norm(tcp1[:3, 3] - target[:3, 3]) < 0.01
+    steps = session.episode_step
+    path = session.end_episode()
+    assert path is not None and path.suffix == ".mcap"
+    with EpisodeReader(path) as ep:
+        assert ep.status == "ok" and ep.meta["policy"] == "teleop" and ep.meta["seed"] == 3
+        assert ep.outcome is not None and ep.outcome["ended_by"] == "ended by operator"
+        assert len(ep) >= steps >= 12
+        assert ep.frame(len(ep) - 1).action[6] == 1.0  # the gripper command was recorded
+
+
+def test_expert_episode_is_recorded_with_scenario_and_outcome(session: LiveSession) -> None:
+    session.reset()
+    session.run()
+    _ticks(session, 6)
+    session.pause()
+    assert session.recorder_kind == "policy"
+    sc = session.reset()  # ends the episode
+    rows = [r for r in list_episodes(session.episodes_dir) if r.policy == "scripted expert"]
+    assert len(rows) == 1 and rows[0].status == "ok" and rows[0].frames >= 6
+    with EpisodeReader(Path(rows[0].path)) as ep:
+        assert ep.meta["scenario"]["seed"] == sc.seed and ep.meta["protocol"] == "distractors"
+        assert ep.meta["vlm"] == "sim oracle"
+        assert ep.outcome["ended_by"] == "reset by operator" and ep.outcome["success"] is False
+        g = ep.frame(0).grounding
+        assert g is not None and g["vlm_label"] == "sim oracle"
+
+
+def test_bad_scenario_changes_nothing(session: LiveSession) -> None:
+    before = session.scenario
+    with pytest.raises(ValueError):
+        session.reset_scenario(ScenarioChoice(protocol="background", k=0, background="none", seed=1))
+    assert session.scenario is before

@@ -1,0 +1,65 @@
+"""IK teleop: reachable poses become a speed-limited joint goal; refused poses leave the arm where it is."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.teleop import TeleopController
+from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, fk_tcp
+
+
+def test_reachable_pose_sets_a_goal_that_reaches_it() -> None:
+    tc = TeleopController()
+    T = fk_tcp(Q_HOME)
+    T[:3, 3] += (0.05, -0.04, 0.03)
+    res = tc.request(T, Q_HOME)
+    assert res.ok, res.message
+    np.testing.assert_allclose(fk_tcp(res.goal)[:3, 3], T[:3, 3], atol=2e-3)
+
+
+def test_unreachable_pose_is_refused_and_the_goal_stays() -> None:
+    tc = TeleopController()
+    T = fk_tcp(Q_HOME)
+    T[:3, 3] += (0.05, 0.0, 0.0)
+    first = tc.request(T, Q_HOME)
+    assert first.ok
+    far = T.copy()
+    far[:3, 3] = (3.0, 0.0, 0.5)  # 3 m away: beyond the UR10e's 1.3 m reach
+    res = tc.request(far, Q_HOME)
+    assert not res.ok and "unreachable" in res.message and "out of reach" in res.message
+    np.testing.assert_array_equal(res.goal, first.goal)
+    np.testing.assert_array_equal(tc.goal, first.goal)
+
+
+def test_refusal_before_any_goal_holds_the_current_joints() -> None:
+    tc = TeleopController()
+    far = np.eye(4)
+    far[:3, 3] = (0.0, 3.0, 0.4)
+    res = tc.request(far, Q_HOME)
+    assert not res.ok and tc.goal is None
+    np.testing.assert_array_equal(res.goal, Q_HOME)
+    target = tc.next_target(Q_HOME)  # hold: the commanded joints are the current ones
+    np.testing.assert_array_equal(target[:6], Q_HOME)
+
+
+def test_below_the_table_is_refused() -> None:
+    tc = TeleopController()
+    T = fk_tcp(Q_HOME)
+    T[2, 3] = -0.05
+    res = tc.request(T, Q_HOME)
+    assert not res.ok and "below the table" in res.message and tc.goal is None
+
+
+def test_next_target_moves_at_most_the_joint_speed_per_step() -> None:
+    tc = TeleopController()
+    T = fk_tcp(Q_HOME)
+    T[:3, 3] += (-0.25, 0.3, 0.1)
+    assert tc.request(T, Q_HOME).ok
+    tc.gripper = 1.0
+    q = Q_HOME.copy()
+    for _ in range(40):
+        t = tc.next_target(q)
+        assert np.all(np.abs(t[:6] - q) <= MAX_VELOCITY * tc.config.control_dt + 1e-12)
+        assert t[6] == 1.0
+        q = t[:6]
+    assert tc.at_goal(q)

@@ -1,0 +1,79 @@
+"""The live view in a real headless Chromium: both camera streams update, every layer shows, status is honest."""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from app.layers import LAYER_LABELS, LAYERS
+
+pytestmark = pytest.mark.e2e
+
+
+def _pixels(locator: Any) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB"), np.int16)
+
+
+def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> None:
+    """Measured while the scripted expert runs (a static scene renders identical frames, which viser does not
+    resend): distinct src values of each <img> per second, on the browser's clock."""
+    ui.page.get_by_role("button", name="run", exact=True).click()
+    ui.until(lambda: ui.api("/api/status")["mode"] == "running", what="the policy to run")
+    time.sleep(1.0)
+    views = ("Base", "Wrist")
+    all_times = ui.record_src_changes([ui.live_image(v) for v in views], 5.0)
+    rates = {}
+    for view, times in zip(views, all_times, strict=True):
+        rates[view] = ui.rate_hz(times)
+        print(f"\n[e2e] {view.lower()} live image: {len(times)} src changes in 5 s -> {rates[view]:.2f} Hz "
+              f"(browser clock, MutationObserver on the <img>, expert running)")
+    server = ui.api("/api/status")["rates_hz"]
+    print(f"[e2e] studio-side rates: {server}")
+    ui.page.screenshot(path=str(artifacts / "live.png"))
+    ui.page.get_by_role("button", name="reset", exact=True).click()  # ends (and records) the expert episode
+    ui.until(lambda: ui.api("/api/status")["mode"] == "paused", what="the reset")
+    for view, r in rates.items():
+        # Live means new sim frames several times a second. The 10 Hz target is a speed figure, measured by
+        # `obeyed bench studio` (same method), not asserted here where a loaded CI machine would make it flaky.
+        assert r >= 2.0, f"{view} view updates at {r:.2f} Hz: the stream is not live"
+
+
+def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:
+    page = ui.page
+    shots: dict[str, dict[str, np.ndarray]] = {}
+    for layer in LAYERS:
+        for view in ("Base", "Wrist"):
+            ui.select(f"{view} layer", LAYER_LABELS[layer])
+        time.sleep(1.2)  # a few frames in the new layer
+        ui.close_notifications()
+        shots[layer] = {v: _pixels(ui.live_image(v)) for v in ("Base", "Wrist")}
+        page.screenshot(path=str(artifacts / f"layer_{layer}.png"))
+    for view in ("Base", "Wrist"):
+        rgb = shots["rgb"][view]
+        for layer in ("marks", "selection", "depth"):
+            other = shots[layer][view]
+            assert other.shape[1] == rgb.shape[1] and other.shape[0] >= rgb.shape[0]
+            body = other[other.shape[0] - rgb.shape[0]:]  # captions are stacked above the camera image
+            assert np.abs(body - rgb).mean() > 2.0, f"{view}: layer {layer!r} looks like raw RGB in the browser"
+        h, w = shots["policy"][view].shape[:2]
+        assert abs(h - w) <= 2, f"{view}: the policy input should be square (224 x 224), shows {w} x {h}"
+    # Masked depth: most of the image is black (everything but the task objects and the arm).
+    dark = (shots["depth"]["Base"].max(axis=2) < 20).mean()
+    assert dark > 0.5, f"masked depth is only {dark:.0%} black"
+    for view in ("Base", "Wrist"):
+        ui.select(f"{view} layer", LAYER_LABELS["selection"])
+
+
+def test_status_panel_names_the_sim_oracle_and_the_gate(ui: Any) -> None:
+    text = ui.until(lambda: (t := ui.page.locator("body").inner_text()) and "VLM calls" in t and t,
+                    what="status text")
+    assert "sim oracle" in text and "Gate:" in text and "Stage ms:" in text
+    st = ui.api("/api/status")
+    assert st["vlm"] == "sim oracle" and st["grounded"] and st["instruction"]
+    assert ui.api("/healthz") == {"ok": True}

@@ -1,0 +1,89 @@
+"""Teleop in the browser: dragging the TCP gizmo moves the arm through IK; an unreachable pose is refused."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+
+pytestmark = pytest.mark.e2e
+
+
+def _joints(studio: Any) -> np.ndarray:
+    return studio.session.call(lambda: studio.session.world.joint_positions.copy())
+
+
+def test_dragging_the_gizmo_moves_the_arm(ui: Any, studio: Any, artifacts: Path) -> None:
+    page = ui.page
+    ui.click_tab("Live")
+    version = studio.session._scene_version
+    page.get_by_role("button", name="reset", exact=True).click()
+    ui.until(lambda: studio.session._scene_version > version, what="the reset")
+    ui.click_tab("Teleop")
+    time.sleep(1.5)  # the gizmo follows the TCP once the arm is home
+    gizmo = studio.live.gizmo
+    q0 = _joints(studio)
+    R = vtf.SO3(np.asarray(gizmo.wxyz)).as_matrix()
+    p = np.asarray(gizmo.position)
+    axis = R[:, 0]  # the gizmo's local x arrow (PivotControls draws it from the origin to `scale`)
+    grab = p + axis * 0.6 * gizmo.scale
+    (u0, v0), (u1, v1) = ui.project(np.stack([grab, grab + axis * 0.05]))
+    d = np.array([u1 - u0, v1 - v0])
+    d /= np.linalg.norm(d)
+    page.mouse.move(u0, v0)
+    time.sleep(0.3)
+    page.mouse.down()
+    for i in range(1, 9):  # paced: software WebGL redraws slowly (REFERENCE §9)
+        page.mouse.move(u0 + d[0] * 8 * i, v0 + d[1] * 8 * i)
+        time.sleep(0.15)
+    page.mouse.up()
+    moved = ui.until(lambda: np.linalg.norm(np.asarray(gizmo.position) - p) > 0.01, timeout=10,
+                     what="the gizmo pose to change from the browser drag")
+    assert moved
+    ui.until(lambda: np.abs(_joints(studio) - q0).max() > 0.01, timeout=20, what="the arm to move")
+    st = ui.api("/api/status")
+    assert st["mode"] == "teleop" and st["recording"], st
+    time.sleep(1.0)
+    ui.close_notifications()
+    page.screenshot(path=str(artifacts / "teleop_drag.png"))
+    print(f"\n[e2e] gizmo drag: gizmo moved {np.linalg.norm(np.asarray(gizmo.position) - p) * 100:.1f} cm, "
+          f"max joint change {np.degrees(np.abs(_joints(studio) - q0).max()):.1f} deg")
+
+
+def test_unreachable_pose_shows_a_message_and_leaves_the_arm(ui: Any, studio: Any, artifacts: Path) -> None:
+    page = ui.page
+    time.sleep(1.0)
+    q0 = _joints(studio)
+    T = np.eye(4)
+    T[:3, 3] = (2.8, 0.0, 0.4)  # the same path as a drag: gizmo pose -> session.teleop_pose
+    studio.live._drag_client = next(iter(studio.server.get_clients().values()))
+    studio.live.gizmo.position = T[:3, 3]
+    studio.session.teleop_pose(T)
+    page.get_by_text("Teleop: pose refused").first.wait_for(timeout=15_000)
+    assert "unreachable" in page.get_by_text("out of reach").first.inner_text()
+    time.sleep(1.0)
+    np.testing.assert_allclose(_joints(studio), q0, atol=3e-3)
+    tcp = studio.session.call(lambda: np.asarray(studio.session.world.tcp_pose)[:3, 3].copy())
+    ui.until(lambda: np.linalg.norm(np.asarray(studio.live.gizmo.position) - tcp) < 0.01, timeout=10,
+             what="the gizmo to snap back to the TCP")
+    page.screenshot(path=str(artifacts / "teleop_refused.png"))
+
+
+def test_gripper_buttons_and_end_episode_record_the_teleop(ui: Any, studio: Any) -> None:
+    page = ui.page
+    ui.click_tab("Teleop")
+    page.get_by_role("button", name="close", exact=True).click()
+    ui.until(lambda: studio.session.call(lambda: studio.session.world.gripper_command) == 1.0, what="gripper close")
+    time.sleep(0.8)
+    page.get_by_role("button", name="open", exact=True).click()
+    ui.until(lambda: studio.session.call(lambda: studio.session.world.gripper_command) == 0.0, what="gripper open")
+    page.get_by_role("button", name="End episode (save recording)").click()
+    st = ui.until(lambda: (s := ui.api("/api/status"))["last_episode"] and not s["recording"] and s,
+                  what="the teleop episode to be saved")
+    rows = {e["name"]: e for e in ui.api("/api/episodes")["episodes"] if e["policy"] == "teleop"}
+    row = rows[Path(st["last_episode"]).stem]
+    assert row["frames"] > 5 and row["status"] == "ok" and row["outcome"]["ended_by"] == "ended by operator"

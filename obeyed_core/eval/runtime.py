@@ -17,7 +17,7 @@ from obeyed_core.types import Observation
 
 #: Stages that are VLM time (prompt drawing + the call) and so stay out of the cycle total.
 VLM_STAGES = ("parse", "ground")
-STAGE_ORDER = ("segment", "track", "gate", "crossview", "depth_wait", "colorize_mask", "policy_resize")
+STAGE_ORDER = ("segment", "track", "gate", "crossview", "depth", "depth_wait", "colorize_mask", "policy_resize")
 
 
 def capture_rollout(world, scenario, cycles: int) -> list[Observation]:  # noqa: ANN001

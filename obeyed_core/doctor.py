@@ -83,7 +83,8 @@ def check_browser() -> Check:
     if not path:
         return Check("Chromium (browser tests)", False, "not found", "apt-get install chromium")
     rc, out = _run([path, "--version"], timeout=30)
-    return Check("Chromium (browser tests)", rc == 0, out.splitlines()[0] if out else path, "apt-get install chromium")
+    return Check("Chromium (browser tests)", rc == 0, out.splitlines()[0] if out else path,
+                 "" if rc == 0 else "apt-get install chromium")
 
 
 def check_module(name: str, what: str, fix: str, required: bool) -> Check:

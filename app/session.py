@@ -40,6 +40,7 @@ from obeyed_core.types import GroundedObservation, Observation
 
 T = TypeVar("T")
 CONTROL_PERIOD = 1.0 / layout.CONTROL_HZ
+CATCH_UP = 5  # periods of lag the control loop makes up for before it gives up and re-bases its clock
 DEFAULT_MAX_STEPS = 600  # 60 s at 10 Hz: twice the paper's ~30 s rollouts
 
 
@@ -211,7 +212,9 @@ class LiveSession:
             self.tick_ms.append((time.monotonic() - t0) * 1e3)
             self.tick_rate.tick()
             if self.realtime:
-                next_t = max(next_t + CONTROL_PERIOD, time.monotonic() - CONTROL_PERIOD)
+                # Keep the 10 Hz clock through an occasional slow tick: up to CATCH_UP periods late, the
+                # next ticks run back to back until the loop is on schedule again (the average holds).
+                next_t = max(next_t + CONTROL_PERIOD, time.monotonic() - CATCH_UP * CONTROL_PERIOD)
                 time.sleep(max(0.0, next_t - time.monotonic()))
 
     def _note_error(self, msg: str) -> None:

@@ -496,3 +496,30 @@ def test_register_policy_refuses_to_shadow_a_prefix() -> None:
     assert make_policy("test-openpi-alias:1234").port == 1234
     with pytest.raises(ValueError, match="without ':'"):
         register_policy("a:b", factory)
+
+
+@pytest.mark.sim
+def test_openpi_policy_drives_a_sim_episode_behind_the_grounder(sim_world: Any) -> None:
+    """The whole loop: sim frames → PerceptionGrounder → ur5 observation → openpi-style server → arm."""
+    from obeyed_core.policy.sim import make_sim_policy
+    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.sim.scenarios import sample_scenario
+
+    def hold(obs: dict[str, Any]) -> dict[str, Any]:  # a chunk that keeps the arm where it is
+        q = np.concatenate([obs["joints"], [0.0]]).astype(np.float32)
+        return {"actions": np.tile(q, (50, 1))}
+
+    with OpenpiStyleServer(hold, metadata={"action_horizon": 50}) as srv:
+        runner = make_sim_policy(f"openpi:127.0.0.1:{srv.port}", connect_timeout=5.0, response_timeout=10.0)
+        try:
+            result = run_episode(sim_world, sample_scenario("distractors", k=1, seed=0), runner, max_steps=21)
+        finally:
+            runner.close()
+    assert result.steps == 21 and not result.success  # holding still picks nothing: judged as failure
+    assert len(srv.requests) == 3  # 21 steps at H = 10 actions per chunk
+    first = srv.requests[0]
+    assert first["base_rgb"].shape == (224, 224, 3) and first["base_rgb"].dtype == np.uint8
+    assert first["wrist_rgb"].shape == (224, 224, 3) and first["joints"].shape == (6,)
+    assert first["prompt"] == sample_scenario("distractors", k=1, seed=0).instruction
+    assert first["base_rgb"].any()  # the grounded view: target, bin and arm in masked depth
+    assert runner.last is not None and not runner.last.rejected

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from obeyed_core import atomic
 from obeyed_core.sim.objects import BIN_NAME, get_object
 from obeyed_core.sim.scenarios import Scenario
 from obeyed_core.sim.world import SimWorld
@@ -27,17 +26,6 @@ from obeyed_core.types import VIEWS, CameraFrame, Observation, SegInfo
 
 FORMAT = "obeyed-sim-render/1"
 SEG_KINDS = ("robot_arm", "gripper", "object", "bin", "table", "background")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _npy_bytes(a: np.ndarray) -> bytes:
@@ -82,11 +70,11 @@ def save_render(world: SimWorld, scenario: Scenario, out_dir: Path) -> Path:
         ok, png = cv2.imencode(".png", np.ascontiguousarray(f.rgb[..., ::-1]))
         if not ok:
             raise RuntimeError(f"could not encode the {view} image as PNG")
-        _atomic_write(out / f"{view}_rgb.png", png.tobytes())
-        _atomic_write(out / f"{view}_depth.npy", _npy_bytes(f.depth.astype(np.float32)))
-        _atomic_write(out / f"{view}_seg.npy", _npy_bytes(f.seg.astype(np.int32)))
+        atomic.write_bytes(out / f"{view}_rgb.png", png.tobytes())
+        atomic.write_bytes(out / f"{view}_depth.npy", _npy_bytes(f.depth.astype(np.float32)))
+        atomic.write_bytes(out / f"{view}_seg.npy", _npy_bytes(f.seg.astype(np.int32)))
     text = json.dumps(scene_dict(world, scenario, obs), indent=1)
-    _atomic_write(out / "scene.json", text.encode())  # last: its presence marks a complete scene
+    atomic.write_bytes(out / "scene.json", text.encode())  # last: its presence marks a complete scene
     return out
 
 

@@ -19,8 +19,6 @@ grasped object drift ~1 cm).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,8 @@ from typing import Literal
 
 import numpy as np
 import trimesh
+
+from obeyed_core import atomic
 
 # ----------------------------------------------------------------------------------------------------------
 # Joints and DH parameters
@@ -591,15 +591,7 @@ def _write_if_changed(path: Path, data: bytes) -> bool:
     """Atomic write (temp file + rename) unless the file already holds exactly `data`."""
     if path.is_file() and path.read_bytes() == data:
         return False
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic.write_bytes(path, data)
     return True
 
 

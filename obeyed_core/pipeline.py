@@ -138,7 +138,6 @@ class PerceptionGrounder:
         self.reason = ""
         self._started = bool(instruction)
         self._views: dict[View, _ViewState] = {v: _ViewState() for v in VIEWS}
-        self._refs: list[tuple[str, np.ndarray]] = []
         self.gate_reason: dict[View, str] = {v: "" for v in VIEWS}
 
     def _parse_instruction(self, instruction: str) -> None:
@@ -274,7 +273,6 @@ class PerceptionGrounder:
                     f"(valid marks {props.marks})")
             else:
                 self.rejected, self.reason = False, ""
-            self._refs = [(n, masked_crop(frame.rgb, props.mask_of(ids))) for n, ids in sel.marks.items() if ids]
         return sel
 
     def _ground_single(self, frame: CameraFrame, props: Proposals) -> Selection:
@@ -290,7 +288,6 @@ class PerceptionGrounder:
         refs = [(n, masked_crop(base.rgb, base_props.mask_of(ids))) for n, ids in base_sel.marks.items() if ids]
         if not refs:
             return Selection({n: [] for n in base_sel.marks}, source=self.vlm.label)
-        self._refs = refs
         som = draw_marks(wrist.rgb, wrist_props)
         hints = _hints_select(wrist_props)
         hints["aliases"] = {n: base_props.labels[ids[0] - 1] for n, ids in base_sel.marks.items()

@@ -64,6 +64,13 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
 
     world = _world(args)
     policy = _make_sim_policy(args)
+    grounder = None
+    if args.record and args.policy == "expert" and not args.no_ground:
+        # The expert reads ground truth; a grounder watches so its recordings carry marks and grounded views.
+        from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+
+        grounder = PerceptionGrounder(segmenter=args.segmenter, vlm=args.vlm, depth="sim",
+                                      config=GrounderConfig(crossview="geometric"))
     successes = 0
     bar = tqdm(range(args.episodes), desc=f"{args.policy} {args.scenario} k={args.k}", file=sys.stderr,
                unit="ep")
@@ -72,7 +79,7 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
         recording = None
         if args.record:
             recording = EpisodeRecording.for_scenario(Path(args.record), scenario, policy=args.policy, index=i,
-                                                      world=world, runner=policy, vlm=args.vlm)
+                                                      world=world, runner=policy, grounder=grounder, vlm=args.vlm)
         try:
             result = run_episode(world, scenario, policy, max_steps=args.max_steps,
                                  on_step=recording.on_step if recording else None)
@@ -88,8 +95,9 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
                    f"{' (abstained)' if result.abstained else ''} steps={result.steps} target={result.target}"
                    f"{' - ' + result.reason if result.reason else ''}"
                    f"{' -> ' + str(recording.path) if recording else ''}", file=sys.stdout)
-    if hasattr(policy, "close"):
-        policy.close()
+    for closable in (policy, grounder):
+        if hasattr(closable, "close"):
+            closable.close()
     lo, hi = wilson_interval(successes, args.episodes)
     _json_line({"scenario": args.scenario, "k": args.k, "episodes": args.episodes, "successes": successes,
                 "success_rate": successes / max(args.episodes, 1), "ci95": [lo, hi]})
@@ -342,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segmenter", default="sim")
     p.add_argument("--max-steps", type=int, default=300)
     p.add_argument("--record", default=None, help="folder to record each episode into as MCAP")
+    p.add_argument("--no-ground", action="store_true",
+                   help="record the expert without grounding each step (no marks / grounded views)")
     p.set_defaults(func=cmd_sim_demo)
 
     bench = sub.add_parser("bench", help="benchmarks that print a table of medians").add_subparsers(

@@ -67,6 +67,12 @@ def test_demo_records_and_catalog_lists(shared_world, tmp_path: Path, capsys) ->
                      "--record", str(eps)]) == 0
     res = _last_json(capsys)
     assert res["episodes"] == 2 and res["successes"] == 2 and len(res["ci95"]) == 2
-    assert len(list(eps.glob("*.mcap"))) == 2
+    files = sorted(eps.glob("*.mcap"))
+    assert len(files) == 2
+    from obeyed_core.record.reader import EpisodeReader
+
+    reader = EpisodeReader(files[0])
+    assert {"/base/grounded", "/wrist/grounded", "/base/marks", "/grounding"} <= set(reader.topics)
+    assert reader.frame(0).grounding["rejected"] is True  # absent: the watcher grounder rejected it
     assert cli.main(["episodes", "list", str(eps)]) == 0
     assert _last_json(capsys)["ok"] == 2

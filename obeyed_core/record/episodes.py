@@ -41,25 +41,35 @@ class EpisodeRecording:
         meta: episode metadata.
         world: the sim world, for the TCP pose of each step (optional).
         runner: the policy; its `last` grounded observation is recorded when it has one.
+        grounder: grounds each step for the recording when the policy does not (the scripted expert), so
+            every episode carries marks, selections and grounded views like the studio's.
     """
 
     def __init__(self, path: Path, meta: dict[str, Any], *, world: Any = None, runner: Any = None,
-                 background: bool = True) -> None:
+                 grounder: Any = None, background: bool = True) -> None:
         self.recorder = EpisodeRecorder(path, meta, background=background)
         self.path = Path(path)
         self.world = world
         self.runner = runner
+        self.grounder = grounder
+        self._grounding_started = False
 
     @classmethod
     def for_scenario(cls, out_dir: Path, scenario: Any, *, policy: str, index: int, world: Any = None,
-                     runner: Any = None, vlm: str | None = None) -> EpisodeRecording:
+                     runner: Any = None, grounder: Any = None, vlm: str | None = None) -> EpisodeRecording:
         return cls(episode_path(out_dir, scenario, policy, index), scenario_meta(scenario, policy=policy, vlm=vlm),
-                   world=world, runner=runner)
+                   world=world, runner=runner, grounder=grounder)
 
     def on_step(self, step: int, obs: Observation, action: np.ndarray | None,
                 grounded: GroundedObservation | None = None) -> None:
         if grounded is None and self.runner is not None:
             grounded = getattr(self.runner, "last", None)
+        if grounded is None and self.grounder is not None:
+            if self._grounding_started:
+                grounded = self.grounder.step(obs)
+            else:
+                grounded = self.grounder.start(obs.instruction, obs)
+                self._grounding_started = True
         tcp = self.world.tcp_pose if self.world is not None else None
         self.recorder.add_step(step / CONTROL_HZ, obs, grounded, action, T_world_tcp=tcp)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import time
 import urllib.request
 from collections.abc import Callable, Iterator
@@ -61,7 +62,10 @@ def api(studio: Any, path: str) -> Any:
 @pytest.fixture(scope="session")
 def browser_context() -> Iterator[Any]:
     if not CHROMIUM.exists():
-        pytest.skip("Debian chromium is not installed at /usr/bin/chromium (scripts/setup.sh installs it)")
+        msg = "Debian chromium is not installed at /usr/bin/chromium (scripts/setup.sh installs it)"
+        if os.environ.get("CI"):
+            pytest.fail(msg)  # CI ran the set-up: a missing browser there is a failure, not a skip
+        pytest.skip(msg)
     with chromium_context() as ctx:
         yield ctx
 

@@ -21,6 +21,8 @@ class GeometricMatchConfig:
     #: Largest gap between a projected point's depth and the wrist depth at that pixel, metres:
     #: beyond it the point is hidden behind something else in the wrist view.
     occlusion_margin: float = 0.03
+    #: ... widened to the object's extent (up to this much) for views from another side.
+    max_object_margin: float = 0.25
     #: A wrist proposal is taken when at least this fraction of its pixels is covered by the projection.
     min_proposal_coverage: float = 0.35
     #: ... or when it holds at least this fraction of the visible projected footprint.
@@ -76,8 +78,13 @@ def project_mask(base: CameraFrame, mask: np.ndarray, wrist: CameraFrame,
     v = np.clip(np.rint(uv[valid, 1]), 0, wrist.height - 1).astype(int)
     z = z[valid]
     if wrist.depth is not None and len(u):
+        # The wrist may see the object from another side (a bottle's cap from above, its body from the
+        # base): the base-visible surface then lies up to the object's own size behind what the wrist
+        # sees, and is no less the same object.
+        extent = float(np.max(np.ptp(pts, axis=0))) if len(pts) > 1 else 0.0
+        margin = max(cfg.occlusion_margin, min(extent, cfg.max_object_margin))
         d = wrist.depth[v, u]
-        visible = (d <= 0) | (z <= d + cfg.occlusion_margin)
+        visible = (d <= 0) | (z <= d + margin)
         u, v, z = u[visible], v[visible], z[visible]
     if len(u) == 0:
         return footprint, None

@@ -5,7 +5,7 @@
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-EXTRAS="dev,hf,ray"
+EXTRAS="dev,hf,ray,yolo"
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --extras) EXTRAS="$2"; shift 2 ;;
@@ -74,9 +74,11 @@ HASH=$(cat "$ROOT/pyproject.toml" <(echo "$EXTRAS") | sha256sum | cut -d' ' -f1)
 if [[ ! -f "$STAMP" || "$(cat "$STAMP")" != "$HASH" ]]; then
   step "installing obeyed-studio[$EXTRAS] (editable) into .venv"
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null || fail "upgrading pip" "check PyPI access"
-  # torch first, exactly pinned: the CPU build lies on this machine's disk; a loose pin pulls CUDA wheels.
-  TORCH=$(grep -oE '"torch==[^"]+"' "$ROOT/pyproject.toml" | tr -d '"')
-  "$VENV/bin/python" -m pip install -q "$TORCH" || fail "installing $TORCH" "pip install $TORCH (CPU build)"
+  # torch + torchvision first, exactly pinned as a pair (the `torch` extra): both lie on this machine's disk,
+  # and a loose pin, or torchvision resolved against another torch, gives a stack that fails at import.
+  TORCH=$(grep -oE '"torch==[^"]+"' "$ROOT/pyproject.toml" | head -1 | tr -d '"')
+  TV=$(grep -oE '"torchvision==[^"]+"' "$ROOT/pyproject.toml" | head -1 | tr -d '"')
+  "$VENV/bin/python" -m pip install -q "$TORCH" "$TV" || fail "installing $TORCH $TV" "pip install $TORCH $TV"
   "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" || fail "pip install -e .[$EXTRAS]" \
     "read pip's error above; pins live in pyproject.toml"
   if [[ ",$EXTRAS," == *",dev,"* ]]; then

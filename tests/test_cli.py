@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from obeyed_core import cli
+from obeyed_core.cli import common  # noqa: F401  (cli.common is patched below)
 
 pytestmark = pytest.mark.sim
 
 
 @pytest.fixture
 def shared_world(sim_world, monkeypatch):  # noqa: ANN001, ANN201
-    monkeypatch.setattr(cli, "_world", lambda args: sim_world)
+    monkeypatch.setattr(cli.common, "world", lambda args: sim_world)
     return sim_world
 
 

@@ -130,14 +130,15 @@ def _two_image_prompt() -> list[Message]:
     ]
 
 
-def test_loads_with_the_image_only_processor_and_says_so(
+def test_loads_the_real_qwen3vl_processor_with_torchvision_present(
     checkpoint: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     caplog.set_level(logging.WARNING, logger="obeyed_core.vlm.hf")
     client = HfQwenVlm(str(checkpoint))
     assert client.label == f"hf:{checkpoint}"
-    assert type(client.processor).__name__ == "Qwen3VLImageOnlyProcessor"
-    assert "torchvision" in caplog.text and "image-only" in caplog.text
+    # The project's torch stack carries a working torchvision, so AutoProcessor builds the full processor.
+    assert type(client.processor).__name__ == "Qwen3VLProcessor"
+    assert "image-only" not in caplog.text
     assert client.processor.tokenizer.convert_tokens_to_ids("<|im_end|>") in client.eos_token_ids
 
 

@@ -1,0 +1,79 @@
+"""What several command modules share: the JSON last line, the stderr console, and the common flags."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+SCENARIOS = ("distractors", "absent", "spatial", "unseen", "background")
+MODES = ("full", "single-stage", "rgb-only", "single-stage-rgb", "none")
+
+
+class CliError(Exception):
+    """A user error a command reports as one line (`obeyed: error: …`) with exit status 2."""
+
+
+def json_line(obj: dict[str, Any]) -> None:
+    """The last stdout line of a command that reports a result."""
+    sys.stdout.flush()
+    print(json.dumps(obj), flush=True)
+
+
+def stderr_console():  # noqa: ANN201 - rich is imported lazily
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """"720x540" -> (720, 540); anything else is a CliError naming the expected form."""
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise CliError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 720x540") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise CliError(f"size {text!r}: width and height must lie in 16..4096")
+    return w, h
+
+
+def world(args: argparse.Namespace):  # noqa: ANN201 - SAPIEN is imported lazily
+    """The sim world a command renders in (tests replace this with their shared world)."""
+    from obeyed_core.sim.world import SimWorld, WorldConfig
+
+    w, h = parse_size(args.size)
+    return SimWorld(WorldConfig(width=w, height=h, shader=args.shader))
+
+
+def scenario(args: argparse.Namespace, seed: int):  # noqa: ANN201
+    from obeyed_core.sim.scenarios import sample_scenario
+
+    return sample_scenario(args.scenario, k=args.k, background=args.background, seed=seed)
+
+
+def add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, choices=SCENARIOS)
+    p.add_argument("--k", type=int, default=None, help="distractor count (distractors: 0, 1, 4, 7)")
+    p.add_argument("--background", default=None,
+                   help="background: tablecloth, backdrop, papers, tablecloth+backdrop")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", default="720x540", help="camera resolution WxH (default 720x540)")
+    p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
+
+
+def add_grounder_args(p: argparse.ArgumentParser, *, crossview: str = "vlm") -> None:
+    p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
+    p.add_argument("--segmenter", default="sim", help="sim | tabletop | yolo:PATH")
+    p.add_argument("--depth", default="sim", help="sim | sensor | depth-anything:PATH")
+    p.add_argument("--mode", default="full", choices=MODES)
+    p.add_argument("--crossview", default=crossview, choices=["vlm", "geometric"])
+    p.add_argument("--language", default="vlm", choices=["vlm", "rules"],
+                   help="instruction parsing by the VLM or by the rule parser for the paper's templates")
+
+
+def grounder_config(args: argparse.Namespace):  # noqa: ANN201
+    from obeyed_core.pipeline import GrounderConfig
+
+    return GrounderConfig(mode=args.mode, crossview=args.crossview, language=args.language,
+                          gated=not getattr(args, "ungated", False))

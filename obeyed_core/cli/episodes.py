@@ -1,0 +1,47 @@
+"""`obeyed episodes list`, `obeyed episodes check`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from obeyed_core.cli import common
+from obeyed_core.cli.registry import Commands
+
+
+def cmd_episodes_list(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from obeyed_core.record.catalog import list_episodes
+
+    eps = list_episodes(Path(args.dir))
+    t = Table(title=f"episodes in {args.dir}")
+    for col in ("name", "status", "protocol", "k", "seed", "policy", "frames", "s", "outcome", "MB"):
+        t.add_column(col)
+    for e in eps:
+        out = e.outcome or {}
+        verdict = ("abstained" if out.get("abstained") else "success" if out.get("success") else "failure") if out else "-"
+        t.add_row(e.name, e.status, str(e.protocol or ""), str(e.k if e.k is not None else ""),
+                  str(e.seed if e.seed is not None else ""), str(e.policy or ""), str(e.frames),
+                  f"{e.duration_s:.1f}", verdict, f"{e.size_mb:.1f}")
+    common.stderr_console().print(t)
+    common.json_line({"dir": args.dir, "episodes": len(eps), "ok": sum(e.status == "ok" for e in eps),
+                      "crashed": sum(e.status == "crashed" for e in eps)})
+    return 0
+
+
+def cmd_episodes_check(args: argparse.Namespace) -> int:
+    from obeyed_core.record.catalog import check_episode
+
+    report = check_episode(Path(args.file), recover=args.recover)
+    print(report.text())
+    return 0 if report.ok or report.recovered else 1
+
+
+def register(commands: Commands) -> None:
+    p = commands.add("list", cmd_episodes_list, group="episodes", help="the catalog of a folder of episodes")
+    p.add_argument("dir", nargs="?", default="episodes")
+    p = commands.add("check", cmd_episodes_check, group="episodes",
+                     help="validate an episode file; --recover rebuilds what a crash left")
+    p.add_argument("file")
+    p.add_argument("--recover", action="store_true", help="write a valid .mcap from a crashed .mcap.part")

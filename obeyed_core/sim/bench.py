@@ -74,11 +74,36 @@ def bench_sim(
     scenario = sample_scenario(str(sc["protocol"]), k=int(sc["k"]), seed=int(sc["seed"]))
     physics = _physics_ms(world, scenario)
     render: dict[str, float] = {}
+    stages: dict[str, dict[str, float]] = {}
     for w, h in sizes:
         world.set_camera_size(w, h)
         world.render()  # a new camera's first frame pays its own set-up
         render[f"{w}x{h}"] = _median_ms(world.render, n)
-    return {"physics_step_ms": physics, "render_two_cameras_ms": render, "shader": world.config.shader}
+        stages[f"{w}x{h}"] = _render_stages_ms(world, n)
+    return {"physics_step_ms": physics, "render_two_cameras_ms": render, "render_stages_ms": stages,
+            "shader": world.config.shader}
+
+
+#: Where a two-camera render goes: queueing both pictures, waiting for the rasteriser and reading the
+#: pictures back (the wait dominates on a CPU rasteriser), and converting them to RGB / depth / ids.
+RENDER_STAGES = ("queue", "rasterise + read back", "convert")
+
+
+def _render_stages_ms(world: SimWorld, n: int) -> dict[str, float]:
+    per: dict[str, list[float]] = {s: [] for s in RENDER_STAGES}
+    for i in range(n + WARMUP):
+        t0 = time.perf_counter()
+        world.start_pictures()
+        t1 = time.perf_counter()
+        pictures = {v: world.read_pictures(v) for v in ("base", "wrist")}
+        t2 = time.perf_counter()
+        for v, (color, geometry) in pictures.items():
+            world.convert_pictures(v, color, geometry)
+        t3 = time.perf_counter()
+        if i >= WARMUP:
+            for s, dt in zip(RENDER_STAGES, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+                per[s].append(dt * 1000.0)
+    return {s: float(np.median(v)) for s, v in per.items()}
 
 
 def print_sim_table(result: dict[str, Any], console: Any = None) -> None:
@@ -96,4 +121,6 @@ def print_sim_table(result: dict[str, Any], console: Any = None) -> None:
     for size, ms in result["render_two_cameras_ms"].items():
         table.add_row(f"render base + wrist {size} (RGB + depth + seg)", f"{ms:.1f}",
                       f"{1000.0 / ms:.1f} Hz" if ms > 0 else "-")
+        for stage, sms in result.get("render_stages_ms", {}).get(size, {}).items():
+            table.add_row(f"  {stage}", f"{sms:.1f}", f"{sms / ms:.0%}" if ms > 0 else "-")
     console.print(table)

@@ -18,7 +18,7 @@ import math
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import sapien
@@ -226,6 +226,9 @@ class SimWorld:
         self.config = config or WorldConfig()
         cfg = self.config
         sapien.render.set_viewer_shader_dir(cfg.shader)
+        # Colour read back as 8-bit unorm (the GPU rounds the same shading): 4x fewer bytes than float32
+        # RGBA and no float -> uint8 conversion per frame. A process-wide setting, read at camera creation.
+        sapien.render.set_picture_format("Color", "r8g8b8a8unorm")
         sapien.physx.set_scene_config(enable_tgs=True, bounce_threshold=2.0)
         sapien.physx.set_body_config(solver_position_iterations=20, solver_velocity_iterations=1)
         self.scene = _new_scene()
@@ -614,29 +617,46 @@ class SimWorld:
 
     def render(self) -> dict[str, CameraFrame]:
         """Render both cameras: RGB uint8, metric depth (0 = no hit), stable segmentation ids."""
+        self.start_pictures()
+        return {view: self.convert_pictures(view, *self.read_pictures(view)) for view in self._cameras}
+
+    # The three stages of `render`, public so `obeyed bench sim` can time each one.
+    def start_pictures(self) -> None:
+        """Queue both cameras' pictures (the rasteriser runs while the caller goes on)."""
         self.scene.update_render()
         for cam in self._cameras.values():
             cam.take_picture()
-        return {view: self._frame(view, cam) for view, cam in self._cameras.items()}
 
-    def _frame(self, view: str, cam: sapien.render.RenderCameraComponent) -> CameraFrame:
+    def read_pictures(self, view: str) -> tuple[np.ndarray, np.ndarray]:
+        """Wait for `view`'s picture and read back colour (H x W x 4 uint8) and the geometry picture."""
+        cam = self._cameras[view]
         color = cam.get_picture("Color")
+        geometry = cam.get_picture("PositionSegmentation" if self.config.shader == "minimal" else "Position")
+        if self.config.shader != "minimal":
+            geometry = (geometry, cam.get_picture("Segmentation"))
+        return color, geometry
+
+    def convert_pictures(self, view: str, color: np.ndarray, geometry: Any) -> CameraFrame:
+        """Pictures -> CameraFrame: RGB, metric depth and stable ids (numpy work only)."""
         if self.config.shader == "minimal":
-            ps = cam.get_picture("PositionSegmentation")
-            raw = ps[..., 3]
+            raw = geometry[..., 3]
             hit = raw > 0
             # xyz in integer millimetres, truncated towards zero: add half a millimetre back.
-            depth = np.where(hit, (-ps[..., 2].astype(np.float32) + 0.5) * 1e-3, 0.0).astype(np.float32)
+            depth = geometry[..., 2].astype(np.float32)
+            depth *= -1e-3
+            depth += 0.5e-3
+            depth[~hit] = 0.0
         else:
-            pos = cam.get_picture("Position")
-            raw = cam.get_picture("Segmentation")[..., 1].astype(np.int64)
+            pos, segp = geometry
+            raw = segp[..., 1].astype(np.int64)
             hit = pos[..., 3] < 1.0
             depth = np.where(hit, -pos[..., 2], 0.0).astype(np.float32)
-        rgb = (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        rgb = np.ascontiguousarray(color[..., :3]) if color.dtype == np.uint8 else \
+            (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
         if self.config.shader == "minimal":
             rgb[~hit] = SKY_RGB
         lut = self._lut
-        seg = lut[np.clip(raw, 0, len(lut) - 1)].astype(np.int32)
+        seg = np.take(lut, raw, mode="clip").astype(np.int32, copy=False)
         seg[raw >= len(lut)] = ID_BACKGROUND
         return CameraFrame(rgb=rgb, K=self.K.copy(), T_world_cam=self.camera_pose(view), depth=depth, seg=seg,
                            seg_ids=dict(self._seg_ids), stamp=self.time)

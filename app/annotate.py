@@ -37,7 +37,7 @@ from pydantic import BaseModel, Field
 
 from obeyed_core.annotate.propagate import propagate
 from obeyed_core.annotate.store import AnnotationStore, ConflictError, Instance, frame_annotation, image_size
-from obeyed_core.export.masks import rle_decode, rle_uncompressed
+from obeyed_core.masks import rle_decode, rle_uncompressed
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import EpisodeReader
 from obeyed_core.types import VIEWS

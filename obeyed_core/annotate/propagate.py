@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from obeyed_core.annotate.store import AnnotationStore, ConflictError, Instance, frame_annotation
-from obeyed_core.export.masks import mask_iou
+from obeyed_core.masks import mask_iou
 from obeyed_core.record.reader import EpisodeReader
 from obeyed_core.types import View
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from obeyed_core.masks import mask_iou as iou
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
 
@@ -24,11 +25,6 @@ def gt_mask(frame: CameraFrame, name: str) -> np.ndarray:
         raise ValueError("ground-truth evaluation needs sim frames with segmentation")
     ids = [i for i, info in frame.seg_ids.items() if info.name == name]
     return np.isin(frame.seg, ids) if ids else np.zeros(frame.seg.shape, bool)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return float(np.count_nonzero(a & b) / union) if union else 0.0
 
 
 def target_mask(view: GroundedView, names: list[str]) -> np.ndarray:

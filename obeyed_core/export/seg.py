@@ -9,7 +9,7 @@ hidden folder next to `out` and renamed into place at the end: an interrupted ex
 half-written dataset behind.
 
 YOLO-seg has neither holes nor multi-part instances. Holes are bridged into their outer contour (a
-zero-width cut, see masks.py); the parts of one instance are joined into one row the same way
+zero-width cut, see obeyed_core.masks); the parts of one instance are joined into one row the same way
 (`yolo_parts="join"`, what ultralytics' own COCO converter does), or written as one row per part
 (`yolo_parts="split"`). COCO keeps every mask exact as RLE (`coco_masks="rle"`), or as bridged polygons.
 """
@@ -40,7 +40,7 @@ from obeyed_core.annotate.store import (
     recorded_instances,
 )
 from obeyed_core.atomic import write_bytes, write_json
-from obeyed_core.export.masks import (
+from obeyed_core.masks import (
     join_parts,
     mask_to_polygons,
     rle_area,

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from obeyed_core.marks import label_positions, mark_color
+from obeyed_core.masks import pack_label_layers
 from obeyed_core.types import Proposals, Selection
 
 COMPRESSED_IMAGE = "foxglove.CompressedImage"
@@ -401,21 +402,7 @@ def encode_label_layers(masks: np.ndarray) -> list[bytes]:
     Proposal masks may overlap, which one label image cannot hold, so proposals are packed greedily into
     as few layers as keep every layer overlap-free (one layer in the common case). Lossless.
     """
-    n = len(masks)
-    if n > 65535:
-        raise ValueError(f"{n} proposals do not fit in uint16 labels")
-    layers: list[np.ndarray] = []
-    for i in range(n):
-        m = masks[i].astype(bool)
-        for layer in layers:
-            if not (layer[m] != 0).any():
-                layer[m] = i + 1
-                break
-        else:
-            layer = np.zeros(masks.shape[1:], np.uint16)
-            layer[m] = i + 1
-            layers.append(layer)
-    return [encode_png(layer) for layer in layers]
+    return [encode_png(layer) for layer in pack_label_layers(masks)]
 
 
 def decode_label_layers(layers: list[bytes], n: int, height: int, width: int) -> np.ndarray:

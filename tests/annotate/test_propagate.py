@@ -10,7 +10,7 @@ import pytest
 
 from obeyed_core.annotate import AnnotationStore, Instance, propagate, track_instances
 from obeyed_core.annotate.propagate import PROPAGATED, backward_flow, warp_mask
-from obeyed_core.export.masks import mask_iou
+from obeyed_core.masks import mask_iou
 from obeyed_core.record import EpisodeRecorder
 from obeyed_core.types import (
     CameraFrame,

@@ -13,7 +13,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.annotate import create_annotation_router
-from obeyed_core.export.masks import rle_decode, rle_uncompressed
+from obeyed_core.masks import rle_decode, rle_uncompressed
 from obeyed_core.record import EpisodeReader, EpisodeRecorder
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import (

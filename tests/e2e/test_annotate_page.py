@@ -23,7 +23,7 @@ from fastapi import FastAPI
 
 from app.annotate import create_annotation_router
 from obeyed_core.annotate import AnnotationStore
-from obeyed_core.export.masks import rle_decode
+from obeyed_core.masks import rle_decode
 from obeyed_core.record import EpisodeRecorder
 from obeyed_core.types import (
     CameraFrame,

@@ -15,7 +15,7 @@ from pycocotools.coco import COCO
 
 from obeyed_core.annotate.store import AnnotationStore, Instance
 from obeyed_core.export import export_seg, split_episodes
-from obeyed_core.export.masks import (
+from obeyed_core.masks import (
     join_parts,
     mask_iou,
     mask_to_polygons,
@@ -184,7 +184,7 @@ def _parse_name(file_name: str) -> tuple[str, str, int]:
     return ep, view, int(frame)
 
 
-# --- masks.py -----------------------------------------------------------------------------------------
+# --- obeyed_core.masks -----------------------------------------------------------------------------------------
 def test_rle_round_trips_exactly() -> None:
     rng = np.random.default_rng(0)
     for m in (ring(0, "base"), pair(0, "base"), rng.random((H, W)) > 0.5, np.zeros((H, W), bool),

@@ -1,4 +1,5 @@
-"""Mask <-> RLE / polygon conversions shared by the exporters, the annotation store and the page's API.
+"""The mask codec shared by the annotation store, the page's API, the exporters and the evals: RLE (validated
+before anything is decoded), uint16 label layers, polygons, YOLO-seg rows and the one IoU.
 
 RLE is COCO's (pycocotools): column-major run lengths starting with a run of zeros. The compressed form
 (`counts` a string) goes into COCO files; the uncompressed form (`counts` a list of ints) is what the
@@ -23,8 +24,14 @@ import numpy as np
 from pycocotools import mask as mask_util
 from scipy.spatial import cKDTree
 
-
 # --- RLE ----------------------------------------------------------------------------------------------
+MAX_COUNT = 2**32 - 1  # pycocotools holds counts as uint32
+
+
+class RleError(ValueError):
+    """An RLE that does not describe exactly one H x W mask; the message says what is wrong."""
+
+
 def rle_encode(mask: np.ndarray) -> dict[str, Any]:
     """Compressed COCO RLE of an H x W mask, `counts` as a str so it goes straight into JSON."""
     m = np.asfortranarray(np.asarray(mask, dtype=bool).astype(np.uint8))
@@ -48,32 +55,152 @@ def rle_uncompressed(mask: np.ndarray) -> dict[str, Any]:
     return {"size": [int(h), int(w)], "counts": rle_counts(mask)}
 
 
-def _to_coco_rle(rle: dict[str, Any]) -> dict[str, Any]:
-    h, w = (int(v) for v in rle["size"])
-    counts = rle["counts"]
-    if isinstance(counts, list):
-        if sum(int(c) for c in counts) != h * w:
-            raise ValueError(f"RLE counts sum to {sum(counts)}, expected {h} x {w} = {h * w}")
-        return mask_util.frPyObjects({"size": [h, w], "counts": [int(c) for c in counts]}, h, w)
-    if isinstance(counts, str):
-        counts = counts.encode("ascii")
-    return {"size": [h, w], "counts": counts}
+def _rle_size(rle: Any) -> tuple[int, int]:
+    size = rle.get("size") if isinstance(rle, dict) else None
+    if (not isinstance(size, list | tuple) or len(size) != 2
+            or not all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in size)
+            or min(size) < 1):
+        raise RleError(f"RLE size must be [height, width], two integers >= 1; got {size!r}")
+    return int(size[0]), int(size[1])
+
+
+def _list_counts(counts: list[Any]) -> np.ndarray:
+    if not all(isinstance(c, int | np.integer) and not isinstance(c, bool) for c in counts):
+        raise RleError("RLE counts must be integers")
+    if any(c < 0 for c in counts):
+        raise RleError("RLE counts must not be negative")
+    if any(c > MAX_COUNT for c in counts):
+        raise RleError("RLE counts must be below 2^32")
+    return np.asarray(counts, np.int64)
+
+
+def _string_counts(counts: str | bytes) -> np.ndarray:
+    """The counts of a compressed COCO string (maskApi.c rleFrString), checked as they are read: each
+    count is 5-bit groups (char - 48), bit 0x20 = another group follows, bit 0x10 of the last = negative;
+    from the 4th count on each is a delta on the count two before."""
+    raw = np.frombuffer(counts.encode("ascii", "replace") if isinstance(counts, str) else bytes(counts),
+                        np.uint8).astype(np.int64) - 48
+    if raw.size == 0:
+        return np.zeros(0, np.int64)
+    if ((raw < 0) | (raw > 63)).any():
+        raise RleError("RLE counts string holds a character outside '0'..'o'")
+    last = (raw & 0x20) == 0
+    if not last[-1]:
+        raise RleError("RLE counts string ends inside a count")
+    ends = np.flatnonzero(last)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    group = np.repeat(np.arange(len(ends)), ends - starts + 1)
+    pos = np.arange(raw.size) - starts[group]
+    if pos.max() > 6:  # 7 groups = 35 bits, more than any valid count needs
+        raise RleError("RLE counts string holds a count of 2^32 or more")
+    x = np.zeros(len(ends), np.int64)
+    np.add.at(x, group, (raw & 0x1F) << (5 * pos))
+    negative = (raw[ends] & 0x10) != 0
+    x[negative] -= np.int64(1) << (5 * (pos[ends][negative] + 1))
+    out = x.copy()
+    if len(x) > 3:  # odd counts from the 4th on: deltas on counts[1]
+        out[3::2] = x[1] + np.cumsum(x[3::2])
+    if len(x) > 4:
+        out[4::2] = x[2] + np.cumsum(x[4::2])
+    if (out < 0).any():
+        raise RleError("RLE counts must not be negative")
+    if (out > MAX_COUNT).any():
+        raise RleError("RLE counts must be below 2^32")
+    return out
+
+
+def validate_rle(rle: Any, *, height: int | None = None, width: int | None = None) -> np.ndarray:
+    """The run lengths of a COCO RLE (compressed string or uncompressed list), or RleError saying why it
+    is not one H x W mask: size [h, w] (and the frame's, when given), no negative count, none >= 2^32,
+    counts summing to exactly h x w. Nothing is decoded before this passes, so a short string can never
+    become uninitialised pixels."""
+    h, w = _rle_size(rle)
+    if height is not None and width is not None and (h, w) != (int(height), int(width)):
+        raise RleError(f"RLE size {[h, w]} != frame {[int(height), int(width)]}")
+    counts = rle.get("counts")
+    if isinstance(counts, list | tuple):
+        runs = _list_counts(list(counts))
+    elif isinstance(counts, str | bytes):
+        runs = _string_counts(counts)
+    else:
+        raise RleError(f"RLE counts must be a list of integers or a COCO string, got {type(counts).__name__}")
+    total = int(runs.sum())
+    if total != h * w:
+        raise RleError(f"RLE counts sum to {total}, expected {h} x {w} = {h * w}")
+    return runs
+
+
+def _runs_to_mask(runs: np.ndarray, h: int, w: int) -> np.ndarray:
+    values = (np.arange(len(runs)) % 2).astype(bool)  # runs alternate zeros, ones, zeros, ...
+    return np.repeat(values, runs).reshape(w, h).T.copy()
 
 
 def rle_decode(rle: dict[str, Any]) -> np.ndarray:
-    """H x W bool mask from a COCO RLE, compressed (str/bytes counts) or uncompressed (list counts)."""
-    with warnings.catch_warnings():  # pycocotools 2.0.11 under numpy 2: a harmless __array__(copy=) notice
-        warnings.filterwarnings("ignore", message="__array__ implementation", category=DeprecationWarning)
-        return mask_util.decode(_to_coco_rle(rle)).astype(bool)
+    """H x W bool mask from a COCO RLE, compressed (str/bytes counts) or uncompressed (list counts);
+    RleError when it is not a valid one (see `validate_rle`)."""
+    runs = validate_rle(rle)
+    h, w = _rle_size(rle)
+    return _runs_to_mask(runs, h, w)
 
 
 def rle_area(rle: dict[str, Any]) -> int:
-    return int(mask_util.area(_to_coco_rle(rle)))
+    return int(validate_rle(rle)[1::2].sum())
 
 
 def rle_bbox(rle: dict[str, Any]) -> list[float]:
     """COCO bbox [x, y, w, h] of the mask (pixel edges, as pycocotools computes it)."""
-    return [float(v) for v in mask_util.toBbox(_to_coco_rle(rle))]
+    m = rle_decode(rle)
+    with warnings.catch_warnings():  # pycocotools 2.0.11 under numpy 2: a harmless __array__(copy=) notice
+        warnings.filterwarnings("ignore", message="__array__ implementation", category=DeprecationWarning)
+        return [float(v) for v in mask_util.toBbox(mask_util.encode(np.asfortranarray(m.astype(np.uint8))))]
+
+
+# --- label layers -------------------------------------------------------------------------------------
+def pack_label_layers(masks: np.ndarray) -> list[np.ndarray]:
+    """N x H x W bool -> uint16 label images (pixel value i + 1 = mask i), as few as keep every layer
+    overlap-free: mask i goes to the first layer none of its pixels is taken in (first fit).
+
+    Which layers a pixel is taken in is kept as a bitset per pixel, so placing a mask costs its own
+    pixels once, not a scan of every layer: 300 full-frame masks pack in linear time.
+    """
+    masks = np.asarray(masks, bool)
+    n = len(masks)
+    if n > 65535:
+        raise ValueError(f"{n} masks do not fit in uint16 labels")
+    words = max(1, (n + 63) // 64)  # at most n layers
+    taken = np.zeros((masks[0].size if n else 0, words), np.uint64)
+    layers: list[np.ndarray] = []
+    for i in range(n):
+        idx = np.flatnonzero(masks[i])
+        used = np.bitwise_or.reduce(taken[idx], axis=0) if idx.size else np.zeros(words, np.uint64)
+        layer = _first_free(used)
+        if layer == len(layers):
+            layers.append(np.zeros(masks.shape[1:], np.uint16))
+        layers[layer].reshape(-1)[idx] = i + 1
+        taken[idx, layer // 64] |= np.uint64(1) << np.uint64(layer % 64)
+    return layers
+
+
+def _first_free(used: np.ndarray) -> int:
+    for word, bits in enumerate(used.tolist()):
+        if bits != 2**64 - 1:
+            free = ~bits & (bits + 1)  # lowest zero bit
+            return word * 64 + free.bit_length() - 1
+    raise AssertionError("more layers than masks")
+
+
+# --- IoU ----------------------------------------------------------------------------------------------
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two H x W masks; two empty masks score 1.0.
+
+    Empty-vs-empty is 1.0 so that IoU stays a similarity: iou(m, m) == 1 for every mask, "nothing" agrees
+    exactly with "nothing", and any non-empty mask against an empty one scores 0.0. (pycocotools answers
+    0.0 for two empty masks only because it skips pairs whose boxes do not overlap.) A caller that must
+    not count an empty truth as a hit checks for it first, as the grounding eval does for the wrist view.
+    """
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    union = int(np.count_nonzero(a | b))
+    return float(np.count_nonzero(a & b)) / union if union else 1.0
 
 
 # --- polygons -----------------------------------------------------------------------------------------
@@ -192,9 +319,3 @@ def rasterize_normalized(poly_normalized: np.ndarray, height: int, width: int) -
     out = np.zeros((height, width), np.uint8)
     cv2.fillPoly(out, [pts.reshape(-1, 1, 2)], 1)
     return out.astype(bool)
-
-
-def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = np.asarray(a, bool), np.asarray(b, bool)
-    union = int(np.logical_or(a, b).sum())
-    return float(np.logical_and(a, b).sum()) / union if union else 1.0

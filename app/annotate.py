@@ -17,27 +17,44 @@ Routes (episode = the file name without ".mcap"; view = base | wrist):
   GET  /api/annotate/export/{job}                         its progress and report
 
 A save made from a stale revision answers 409 with {"detail": {"message", "current_revision",
-"base_revision"}}; nothing is written and the page keeps the operator's edits.
+"base_revision"}}; nothing is written and the page keeps the operator's edits. A save or accept answers
+with the record it wrote (its revision and masks), never with a re-read another save may have replaced.
+Every 422 has FastAPI's validation shape ({"detail": [{"loc", "msg", "type"}]}), the hand-raised ones
+(a bad RLE, an unreadable or corrupt episode) included; 404 / 400 / 413 answer {"detail": "<reason>"}.
+A body over MAX_BODY_BYTES is refused with 413 before it is parsed; a frame holds at most MAX_INSTANCES.
 """
 
 from __future__ import annotations
 
 import re
+import struct
 import threading
 import time
 import uuid
+import zlib
 from collections import OrderedDict
+from collections.abc import Callable, Coroutine
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
-from pydantic import BaseModel, Field
+from fastapi.routing import APIRoute
+from mcap.exceptions import McapError
+from pydantic import BaseModel, Field, StrictInt
 
 from obeyed_core.annotate.propagate import propagate
-from obeyed_core.annotate.store import AnnotationStore, ConflictError, Instance, frame_annotation, image_size
-from obeyed_core.masks import rle_decode, rle_uncompressed
+from obeyed_core.annotate.store import (
+    AnnotationStore,
+    ConflictError,
+    FrameAnnotation,
+    Instance,
+    frame_annotation,
+    image_size,
+    saved_annotation,
+)
+from obeyed_core.masks import RleError, rle_decode, rle_uncompressed
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import EpisodeReader
 from obeyed_core.types import VIEWS
@@ -46,11 +63,18 @@ ASSETS = Path(__file__).resolve().parent.parent / "frontend_assets" / "annotate"
 _NAME = re.compile(r"^[A-Za-z0-9._-]{1,120}$")
 _MEDIA = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".svg": "image/svg+xml"}
 ViewName = Literal["base", "wrist"]
+#: Instances one frame may hold (a recorded frame has tens; each costs a decoded H x W mask per save).
+MAX_INSTANCES = 128
+#: Largest request body (bytes): 128 instances of a noisy 720 x 540 mask as uncompressed RLE fit.
+MAX_BODY_BYTES = 32 * 2**20
+#: What a damaged or foreign episode file raises while it is read.
+EPISODE_READ_ERRORS = (McapError, ValueError, struct.error, zlib.error, EOFError)
 
 
+# --- request and answer models -------------------------------------------------------------------------
 class RleBody(BaseModel):
-    size: list[int] = Field(min_length=2, max_length=2)
-    counts: list[int] | str
+    size: list[StrictInt] = Field(min_length=2, max_length=2)
+    counts: list[StrictInt] | str
 
 
 class InstanceBody(BaseModel):
@@ -62,13 +86,14 @@ class InstanceBody(BaseModel):
 
 class SaveBody(BaseModel):
     base_revision: int = Field(ge=0)
-    instances: list[InstanceBody]
+    instances: list[InstanceBody] = Field(max_length=MAX_INSTANCES)
     reviewed: bool | None = None
 
 
 class AcceptBody(BaseModel):
     base_revision: int = Field(ge=0)
-    instances: list[InstanceBody] | None = None  # None: accept what is there (the saved or recorded masks)
+    # None: accept what is there (the saved or recorded masks)
+    instances: list[InstanceBody] | None = Field(default=None, max_length=MAX_INSTANCES)
     reviewed: bool = True
 
 
@@ -87,6 +112,111 @@ class ExportBody(BaseModel):
     overwrite: bool = False
 
 
+class Reason(BaseModel):
+    detail: str
+
+
+class ConflictDetail(BaseModel):
+    message: str
+    current_revision: int | None = None
+    base_revision: int | None = None
+
+
+class Conflict(BaseModel):
+    detail: ConflictDetail
+
+
+class RleOut(BaseModel):
+    size: list[int]
+    counts: list[int]
+
+
+class InstanceOut(BaseModel):
+    id: int
+    cls: Literal["robot_arm", "object"] = Field(alias="class")
+    name: str
+    rle: RleOut
+
+
+class FrameOut(BaseModel):
+    episode: str
+    view: ViewName
+    frame: int
+    width: int
+    height: int
+    revision: int
+    reviewed: bool
+    source: str
+    recorded_sources: list[str]
+    record_source: str | None
+    instances: list[InstanceOut]
+
+
+class JobOut(BaseModel):
+    job: str
+    out: str
+    state: Literal["running", "done", "failed"]
+    done: int
+    total: int
+    error: str
+    report: dict[str, Any] | None
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    models: dict[int, tuple[type[BaseModel], str]] = {
+        400: (Reason, "the request cannot be carried out (the reason says why)"),
+        404: (Reason, "no such episode, frame, view image or job"),
+        409: (Conflict, "made from a stale revision, or the same export is already running"),
+        413: (Reason, f"request body over {MAX_BODY_BYTES} bytes"),
+    }
+    return {c: {"model": models[c][0], "description": models[c][1]} for c in codes}
+
+
+def _invalid(loc: list[str | int], msg: str) -> HTTPException:
+    """A hand-raised 422 in FastAPI's own validation shape, as the OpenAPI spec documents it."""
+    return HTTPException(422, [{"loc": loc, "msg": msg, "type": "value_error"}])
+
+
+# --- the route class: body size limit, damaged episodes as 422 -----------------------------------------
+class _AnnotationRoute(APIRoute):
+    """Refuses a body over MAX_BODY_BYTES before it is parsed (streamed, so a chunked body is counted
+    too) and answers a damaged episode found while a route reads it with a 422, never a 500."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def limited(request: Request) -> Response:
+            if request.method in ("PUT", "POST", "PATCH"):
+                too_big = await _read_limited(request)
+                if too_big:
+                    return JSONResponse({"detail": too_big}, status_code=413)
+            try:
+                return await handler(request)
+            except EPISODE_READ_ERRORS as e:
+                name = request.path_params.get("name", "?")
+                return JSONResponse({"detail": [{"loc": ["path", "name"], "type": "value_error",
+                                                 "msg": f"episode {name!r} cannot be read: {e}"}]},
+                                    status_code=422)
+
+        return limited
+
+
+async def _read_limited(request: Request) -> str:
+    """Reads the body into the request (FastAPI then parses that copy); the reason when it is too big."""
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > MAX_BODY_BYTES:
+        return f"request body of {declared} bytes is over the limit of {MAX_BODY_BYTES} bytes"
+    chunks, total = [], 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total > MAX_BODY_BYTES:
+            return f"request body is over the limit of {MAX_BODY_BYTES} bytes"
+        chunks.append(chunk)
+    request._body = b"".join(chunks)  # starlette's cache of the body: the route's parser reads it
+    return ""
+
+
+# --- state of one router: readers, export jobs -------------------------------------------------------
 @dataclass
 class _Job:
     id: str
@@ -97,6 +227,30 @@ class _Job:
     error: str = ""
     report: dict[str, Any] | None = None
     started: float = field(default_factory=time.time)
+
+    def json(self) -> dict[str, Any]:
+        return {"job": self.id, "out": str(self.out), "state": self.state, "done": self.done,
+                "total": self.total, "error": self.error, "report": self.report}
+
+
+class _Jobs:
+    """Export jobs by id; starting one and checking that its folder is free is one step under a lock."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._jobs: dict[str, _Job] = {}
+
+    def start(self, out: Path) -> _Job | None:
+        with self._lock:
+            if any(j.state == "running" and j.out == out for j in self._jobs.values()):
+                return None
+            job = _Job(id=uuid.uuid4().hex[:12], out=out)
+            self._jobs[job.id] = job
+            return job
+
+    def get(self, job_id: str) -> _Job | None:
+        with self._lock:
+            return self._jobs.get(job_id)
 
 
 class _Readers:
@@ -123,71 +277,78 @@ class _Readers:
             return reader
 
 
+@dataclass
+class _Ctx:
+    episodes_dir: Path
+    exports_root: Path
+    readers: _Readers = field(default_factory=_Readers)
+    jobs: _Jobs = field(default_factory=_Jobs)
+
+
+@dataclass
+class OpenEpisode:
+    name: str
+    path: Path
+    reader: EpisodeReader
+    store: AnnotationStore
+
+
+@dataclass
+class OpenFrame:
+    ep: OpenEpisode
+    view: ViewName
+    i: int
+
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the recorded view."""
+        return image_size(self.ep.reader, self.view, self.i)
+
+
+# --- the router ---------------------------------------------------------------------------------------
 def create_annotation_router(episodes_dir: Path, *, exports_dir: Path | None = None) -> APIRouter:
     """The page at /annotate and its API under /api/annotate; exports go to `exports_dir`
     (default: an "exports" folder beside `episodes_dir`)."""
     episodes_dir = Path(episodes_dir)
-    exports_root = Path(exports_dir) if exports_dir is not None else episodes_dir.parent / "exports"
-    router = APIRouter()
-    readers = _Readers()
-    jobs: dict[str, _Job] = {}
+    ctx = _Ctx(episodes_dir, Path(exports_dir) if exports_dir is not None else episodes_dir.parent / "exports")
+    router = APIRouter(route_class=_AnnotationRoute)
+    episode_dep, frame_dep = _dependencies(ctx)
+    _page_routes(router)
+    _episode_routes(router, ctx, episode_dep, frame_dep)
+    _save_routes(router, frame_dep)
+    _export_routes(router, ctx)
+    return router
 
-    def episode_path(name: str) -> Path:
-        if not _NAME.match(name):
-            raise HTTPException(404, f"no episode {name!r}")
-        for cand in (episodes_dir / f"{name}.mcap", episodes_dir / f"{name}.mcap.part"):
-            if cand.is_file():
-                return cand
-        raise HTTPException(404, f"no episode {name!r} in {episodes_dir}")
 
-    def reader_of(name: str) -> tuple[Path, EpisodeReader]:
-        path = episode_path(name)
+def _dependencies(ctx: _Ctx) -> tuple[Callable[..., OpenEpisode], Callable[..., OpenFrame]]:
+    def open_episode(name: str) -> OpenEpisode:
+        path = _episode_path(ctx.episodes_dir, name)
         try:
-            return path, readers.get(path)
-        except (OSError, ValueError) as e:
-            raise HTTPException(422, f"episode {name!r} is not readable: {e}") from e
+            reader = ctx.readers.get(path)
+        except (OSError, *EPISODE_READ_ERRORS) as e:
+            raise _invalid(["path", "name"], f"episode {name!r} is not readable: {e}") from e
+        return OpenEpisode(name, path, reader, AnnotationStore(path))
 
-    def check_frame(reader: EpisodeReader, i: int) -> None:
-        if not 0 <= i < len(reader):
-            raise HTTPException(404, f"frame {i} out of range (the episode has {len(reader)} frames)")
+    def open_frame(i: int, view: ViewName, ep: OpenEpisode = Depends(open_episode)) -> OpenFrame:  # noqa: B008
+        if not 0 <= i < len(ep.reader):
+            raise HTTPException(404, f"frame {i} out of range (the episode has {len(ep.reader)} frames)")
+        return OpenFrame(ep, view, i)
 
-    def frame_json(reader: EpisodeReader, store: AnnotationStore, view: ViewName, i: int,
-                   source: str) -> dict[str, Any]:
-        ann = frame_annotation(reader, store, view, i, source=source)  # type: ignore[arg-type]
-        return {
-            "episode": store.root.name[: -len(".annotations")], "view": view, "frame": i,
-            "width": ann.width, "height": ann.height, "revision": store.revision(view, i),
-            "reviewed": ann.reviewed, "source": ann.source, "recorded_sources": ann.recorded_sources,
-            "record_source": ann.record.source if ann.record else None,
-            "instances": [{"id": x.id, "class": x.cls, "name": x.name, "rle": rle_uncompressed(x.mask)}
-                          for x in ann.instances],
-        }  # fmt: skip
+    return open_episode, open_frame
 
-    def decode_instances(items: list[InstanceBody], width: int, height: int) -> list[Instance]:
-        out = []
-        for it in items:
-            if list(it.rle.size) != [height, width]:
-                raise HTTPException(422, f"instance {it.id}: mask size {it.rle.size} != frame "
-                                         f"{[height, width]}")
-            try:
-                mask = rle_decode({"size": it.rle.size, "counts": it.rle.counts})
-            except (ValueError, TypeError) as e:
-                raise HTTPException(422, f"instance {it.id}: bad RLE: {e}") from e
-            out.append(Instance(it.id, it.cls, it.name.strip(), mask))
-        ids = [x.id for x in out]
-        if len(ids) != len(set(ids)):
-            raise HTTPException(422, f"instance ids must be unique, got {ids}")
-        return out
 
-    def conflict(e: ConflictError) -> HTTPException:
-        return HTTPException(409, {"message": str(e), "current_revision": e.current_revision,
-                                   "base_revision": e.base_revision})
+def _episode_path(episodes_dir: Path, name: str) -> Path:
+    if not _NAME.match(name):
+        raise HTTPException(404, f"no episode {name!r}")
+    for cand in (episodes_dir / f"{name}.mcap", episodes_dir / f"{name}.mcap.part"):
+        if cand.is_file():
+            return cand
+    raise HTTPException(404, f"no episode {name!r} in {episodes_dir}")
 
-    # --- the page -------------------------------------------------------------------------------------
+
+def _page_routes(router: APIRouter) -> None:
     @router.get("/annotate", include_in_schema=False)
     def page() -> FileResponse:
-        return FileResponse(ASSETS / "index.html", media_type="text/html",
-                            headers={"Cache-Control": "no-cache"})
+        return FileResponse(ASSETS / "index.html", media_type="text/html", headers={"Cache-Control": "no-cache"})
 
     @router.get("/annotate/assets/{file}", include_in_schema=False)
     def asset(file: str) -> FileResponse:
@@ -197,156 +358,185 @@ def create_annotation_router(episodes_dir: Path, *, exports_dir: Path | None = N
         return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"),
                             headers={"Cache-Control": "no-cache"})
 
-    # --- episodes and frames --------------------------------------------------------------------------
+
+def _episode_routes(router: APIRouter, ctx: _Ctx, episode_dep: Callable[..., OpenEpisode],
+                    frame_dep: Callable[..., OpenFrame]) -> None:
     @router.get("/api/annotate/episodes")
     def episodes() -> JSONResponse:
-        from obeyed_core.record.catalog import list_episodes
+        return JSONResponse({"dir": str(ctx.episodes_dir), "episodes": _catalog_rows(ctx.episodes_dir)})
 
-        if not episodes_dir.is_dir():
-            return JSONResponse({"dir": str(episodes_dir), "episodes": []})
-        rows = []
-        for s in list_episodes(episodes_dir):
-            if s.status == "corrupt":
-                continue
-            store = AnnotationStore(s.path)
-            frames = {v: store.frames(v) for v in VIEWS}
-            rows.append({
-                "name": s.name, "frames": s.frames, "status": s.status, "scenario": s.scenario,
-                "seed": s.seed,
-                "reviewed": {v: sum(1 for st in frames[v].values() if st.reviewed) for v in VIEWS},
-                "edited": {v: len(frames[v]) for v in VIEWS},
-            })  # fmt: skip
-        return JSONResponse({"dir": str(episodes_dir), "episodes": rows})
+    @router.get("/api/annotate/episodes/{name}", responses=_responses(404))
+    def episode(ep: OpenEpisode = Depends(episode_dep)) -> JSONResponse:  # noqa: B008
+        return JSONResponse(_episode_json(ep))
 
-    @router.get("/api/annotate/episodes/{name}")
-    def episode(name: str) -> JSONResponse:
-        path, reader = reader_of(name)
-        store = AnnotationStore(path)
-        views = {}
-        for v in VIEWS:
-            if reader.counts.get(f"/{v}/rgb", 0) == 0:
-                continue
-            w, h = image_size(reader, v, 0) if len(reader) else (0, 0)
-            views[v] = {"width": w, "height": h,
-                        "frames": {str(i): asdict(st) for i, st in store.frames(v).items()}}
-        return JSONResponse({"name": name, "frames": len(reader), "meta": _plain(reader.meta), "views": views,
-                             "stamps": [round(float(t), 3) for t in reader.stamps]})
-
-    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/image")
-    def image(name: str, i: int, view: ViewName) -> Response:
-        _, reader = reader_of(name)
-        check_frame(reader, i)
-        msg = reader.step_message(f"/{view}/rgb", i)
+    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/image", response_class=Response,
+                responses={200: {"content": {"image/jpeg": {}, "image/png": {}, "image/webp": {}},
+                                 "description": "the recorded image"}, **_responses(404)})
+    def image(fr: OpenFrame = Depends(frame_dep)) -> Response:  # noqa: B008
+        msg = fr.ep.reader.step_message(f"/{fr.view}/rgb", fr.i)
         if msg is None:
-            raise HTTPException(404, f"frame {i} has no {view} image")
+            raise HTTPException(404, f"frame {fr.i} has no {fr.view} image")
         media = {"png": "image/png", "webp": "image/webp"}.get(str(msg.get("format")), "image/jpeg")
         return Response(fg.unb64(msg["data"]), media_type=media, headers={"Cache-Control": "max-age=3600"})
 
-    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}")
-    def get_frame(
-        name: str, i: int, view: ViewName,
-        source: Literal["correction", "auto", "proposals", "ground_truth"] = "correction",
-    ) -> JSONResponse:
-        path, reader = reader_of(name)
-        check_frame(reader, i)
-        return JSONResponse(frame_json(reader, AnnotationStore(path), view, i, source))
+    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}", response_model=FrameOut,
+                responses=_responses(404))
+    def get_frame(fr: OpenFrame = Depends(frame_dep),  # noqa: B008
+                  source: Literal["correction", "auto", "proposals", "ground_truth"] = "correction",
+                  ) -> JSONResponse:
+        return JSONResponse(_frame_json(fr.ep.name, frame_annotation(fr.ep.reader, fr.ep.store, fr.view, fr.i,
+                                                                     source=source)))
 
-    @router.put("/api/annotate/episodes/{name}/frames/{i}/{view}")
-    def save_frame(name: str, i: int, view: ViewName, body: SaveBody) -> JSONResponse:
-        path, reader = reader_of(name)
-        check_frame(reader, i)
-        w, h = image_size(reader, view, i)
-        store = AnnotationStore(path)
+    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/propagate", responses=_responses(400, 404, 413))
+    def propagate_frame(body: PropagateBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         try:
-            store.save(view, i, decode_instances(body.instances, w, h), base_revision=body.base_revision,
-                       width=w, height=h, reviewed=body.reviewed, source="edit")
-        except ConflictError as e:
-            raise conflict(e) from e
-        return JSONResponse(frame_json(reader, store, view, i, "correction"))
-
-    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/accept")
-    def accept_frame(name: str, i: int, view: ViewName, body: AcceptBody) -> JSONResponse:
-        path, reader = reader_of(name)
-        check_frame(reader, i)
-        w, h = image_size(reader, view, i)
-        store = AnnotationStore(path)
-        try:
-            if body.instances is not None:
-                items = decode_instances(body.instances, w, h)
-                store.save(view, i, items, base_revision=body.base_revision, width=w, height=h,
-                           reviewed=body.reviewed, source="accept")
-            elif store.revision(view, i) > 0 or body.base_revision > 0:
-                store.set_reviewed(view, i, body.reviewed, base_revision=body.base_revision)
-            else:  # accept the recording as it is: it becomes revision 1
-                ann = frame_annotation(reader, store, view, i)
-                store.save(view, i, ann.instances, base_revision=0, width=w, height=h, reviewed=body.reviewed,
-                           source="accept")
-        except ConflictError as e:
-            raise conflict(e) from e
-        return JSONResponse(frame_json(reader, store, view, i, "correction"))
-
-    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/propagate")
-    def propagate_frame(name: str, i: int, view: ViewName, body: PropagateBody) -> JSONResponse:
-        path, reader = reader_of(name)
-        check_frame(reader, i)
-        try:
-            result = propagate(path, view, i, body.n, reader=reader)
+            result = propagate(fr.ep.path, fr.view, fr.i, body.n, reader=fr.ep.reader)
         except ValueError as e:
             raise HTTPException(400, str(e)) from e
         return JSONResponse({"source_frame": result.source_frame, "frames": result.frames,
                              "stopped_at": result.stopped_at, "reason": result.reason,
                              "methods": {str(k): v for k, v in result.methods.items()}})
 
-    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/history")
-    def history(name: str, i: int, view: ViewName) -> JSONResponse:
-        path, reader = reader_of(name)
-        check_frame(reader, i)
-        return JSONResponse({"revisions": [asdict(s) for s in AnnotationStore(path).history(view, i)]})
+    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/history", responses=_responses(404))
+    def history(fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
+        return JSONResponse({"revisions": [asdict(s) for s in fr.ep.store.history(fr.view, fr.i)]})
 
-    # --- export ---------------------------------------------------------------------------------------
-    @router.post("/api/annotate/export")
+
+def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None:
+    @router.put("/api/annotate/episodes/{name}/frames/{i}/{view}", response_model=FrameOut,
+                responses=_responses(404, 409, 413))
+    def save_frame(body: SaveBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
+        w, h = fr.size()
+        items = _decode_instances(body.instances, w, h)
+        try:
+            rec = fr.ep.store.save(fr.view, fr.i, items, base_revision=body.base_revision, width=w, height=h,
+                                   reviewed=body.reviewed, source="edit")
+        except ConflictError as e:
+            raise _conflict(e) from e
+        return JSONResponse(_frame_json(fr.ep.name, saved_annotation(fr.ep.reader, rec)))
+
+    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/accept", response_model=FrameOut,
+                 responses=_responses(404, 409, 413))
+    def accept_frame(body: AcceptBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
+        w, h = fr.size()
+        store, view, i = fr.ep.store, fr.view, fr.i
+        items = _decode_instances(body.instances, w, h) if body.instances is not None else None
+        try:
+            if items is not None:
+                rec = store.save(view, i, items, base_revision=body.base_revision, width=w, height=h,
+                                 reviewed=body.reviewed, source="accept")
+            elif store.revision(view, i) > 0 or body.base_revision > 0:
+                rec = store.set_reviewed(view, i, body.reviewed, base_revision=body.base_revision)
+            else:  # accept the recording as it is: it becomes revision 1
+                ann = frame_annotation(fr.ep.reader, store, view, i)
+                rec = store.save(view, i, ann.instances, base_revision=0, width=w, height=h,
+                                 reviewed=body.reviewed, source="accept")
+        except ConflictError as e:
+            raise _conflict(e) from e
+        return JSONResponse(_frame_json(fr.ep.name, saved_annotation(fr.ep.reader, rec)))
+
+
+def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
+    @router.post("/api/annotate/export", status_code=202, response_model=JobOut,
+                 responses=_responses(409, 413))
     def start_export(body: ExportBody) -> JSONResponse:
-        from obeyed_core.export.seg import export_seg
-
         name = body.name or f"seg-{body.format}-{time.strftime('%Y%m%d-%H%M%S')}"
         if not _NAME.match(name) or name.startswith("."):
-            raise HTTPException(422, f"export name {name!r}: use letters, digits, '.', '_' or '-'")
-        out = exports_root / name
-        if any(j.state == "running" and j.out == out for j in jobs.values()):
+            raise _invalid(["body", "name"], f"export name {name!r}: use letters, digits, '.', '_' or '-'")
+        out = ctx.exports_root / name
+        job = ctx.jobs.start(out)
+        if job is None:
             raise HTTPException(409, {"message": f"an export to {out} is already running"})
-        job = _Job(id=uuid.uuid4().hex[:12], out=out)
-        jobs[job.id] = job
+        threading.Thread(target=_run_export, args=(ctx, body, job), name=f"export-{job.id}", daemon=True).start()
+        return JSONResponse(job.json(), status_code=202)
 
-        def progress(done: int, total: int) -> None:
-            job.done, job.total = done, total
-
-        def run() -> None:
-            try:
-                report = export_seg(episodes_dir, out, fmt=body.format, val_fraction=body.val_fraction,
-                                    classes=body.classes, reviewed_only=body.reviewed_only,
-                                    views=tuple(body.views), progress=False, every_n=body.every_n,
-                                    overwrite=body.overwrite, on_progress=progress)
-                job.report = report.to_json()
-                job.state = "done"
-            except Exception as e:  # reported to the page, which shows it
-                job.error, job.state = f"{type(e).__name__}: {e}", "failed"
-
-        threading.Thread(target=run, name=f"export-{job.id}", daemon=True).start()
-        return JSONResponse(_job_json(job), status_code=202)
-
-    @router.get("/api/annotate/export/{job_id}")
+    @router.get("/api/annotate/export/{job_id}", response_model=JobOut, responses=_responses(404))
     def export_status(job_id: str) -> JSONResponse:
-        job = jobs.get(job_id)
+        job = ctx.jobs.get(job_id)
         if job is None:
             raise HTTPException(404, f"no export job {job_id!r}")
-        return JSONResponse(_job_json(job))
-
-    return router
+        return JSONResponse(job.json())
 
 
-def _job_json(job: _Job) -> dict[str, Any]:
-    return {"job": job.id, "out": str(job.out), "state": job.state, "done": job.done, "total": job.total,
-            "error": job.error, "report": job.report}
+def _run_export(ctx: _Ctx, body: ExportBody, job: _Job) -> None:
+    from obeyed_core.export.seg import export_seg
+
+    def progress(done: int, total: int) -> None:
+        job.done, job.total = done, total
+
+    try:
+        report = export_seg(ctx.episodes_dir, job.out, fmt=body.format, val_fraction=body.val_fraction,
+                            classes=body.classes, reviewed_only=body.reviewed_only, views=tuple(body.views),
+                            progress=False, every_n=body.every_n, overwrite=body.overwrite,
+                            on_progress=progress)
+        job.report = report.to_json()
+        job.state = "done"
+    except Exception as e:  # reported to the page, which shows it
+        job.error, job.state = f"{type(e).__name__}: {e}", "failed"
+
+
+# --- JSON of what the routes answer -------------------------------------------------------------------
+def _catalog_rows(episodes_dir: Path) -> list[dict[str, Any]]:
+    """Openable episodes with their reviewed / edited counts (corrupt ones are listed by /api/episodes)."""
+    from obeyed_core.record.catalog import list_episodes
+
+    if not episodes_dir.is_dir():
+        return []
+    rows = []
+    for s in list_episodes(episodes_dir):
+        if s.status == "corrupt":
+            continue
+        frames = {v: AnnotationStore(s.path).frames(v) for v in VIEWS}
+        rows.append({
+            "name": s.name, "frames": s.frames, "status": s.status, "scenario": s.scenario, "seed": s.seed,
+            "reviewed": {v: sum(1 for st in frames[v].values() if st.reviewed) for v in VIEWS},
+            "edited": {v: len(frames[v]) for v in VIEWS},
+        })  # fmt: skip
+    return rows
+
+
+def _episode_json(ep: OpenEpisode) -> dict[str, Any]:
+    reader, views = ep.reader, {}
+    for v in VIEWS:
+        if reader.counts.get(f"/{v}/rgb", 0) == 0:
+            continue
+        w, h = image_size(reader, v, 0) if len(reader) else (0, 0)
+        views[v] = {"width": w, "height": h,
+                    "frames": {str(i): asdict(st) for i, st in ep.store.frames(v).items()}}
+    return {"name": ep.name, "frames": len(reader), "meta": _plain(reader.meta), "views": views,
+            "stamps": [round(float(t), 3) for t in reader.stamps]}
+
+
+def _frame_json(episode: str, ann: FrameAnnotation) -> dict[str, Any]:
+    """One frame's annotation; revision and masks both come from `ann` (one read, or the save's record)."""
+    return {
+        "episode": episode, "view": ann.view, "frame": ann.frame, "width": ann.width, "height": ann.height,
+        "revision": ann.revision, "reviewed": ann.reviewed, "source": ann.source,
+        "recorded_sources": ann.recorded_sources, "record_source": ann.record.source if ann.record else None,
+        "instances": [{"id": x.id, "class": x.cls, "name": x.name, "rle": rle_uncompressed(x.mask)}
+                      for x in ann.instances],
+    }  # fmt: skip
+
+
+def _decode_instances(items: list[InstanceBody], width: int, height: int) -> list[Instance]:
+    """The body's instances as masks; a 422 naming the instance and the reason for a bad RLE or id."""
+    out = []
+    for k, it in enumerate(items):
+        rle = {"size": list(it.rle.size), "counts": it.rle.counts}
+        try:
+            mask = rle_decode(rle, height=height, width=width)
+        except RleError as e:
+            raise _invalid(["body", "instances", k, "rle"], f"instance {it.id}: {e}") from e
+        out.append(Instance(it.id, it.cls, it.name.strip(), mask))
+    ids = [x.id for x in out]
+    if len(ids) != len(set(ids)):
+        raise _invalid(["body", "instances"], f"instance ids must be unique, got {ids}")
+    return out
+
+
+def _conflict(e: ConflictError) -> HTTPException:
+    return HTTPException(409, {"message": str(e), "current_revision": e.current_revision,
+                               "base_revision": e.base_revision})
 
 
 def _plain(x: Any) -> Any:
@@ -355,4 +545,3 @@ def _plain(x: Any) -> Any:
     if isinstance(x, list | tuple):
         return [_plain(v) for v in x]
     return x if isinstance(x, str | int | float | bool) or x is None else str(x)
-

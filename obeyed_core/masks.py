@@ -135,10 +135,10 @@ def _runs_to_mask(runs: np.ndarray, h: int, w: int) -> np.ndarray:
     return np.repeat(values, runs).reshape(w, h).T.copy()
 
 
-def rle_decode(rle: dict[str, Any]) -> np.ndarray:
+def rle_decode(rle: dict[str, Any], *, height: int | None = None, width: int | None = None) -> np.ndarray:
     """H x W bool mask from a COCO RLE, compressed (str/bytes counts) or uncompressed (list counts);
-    RleError when it is not a valid one (see `validate_rle`)."""
-    runs = validate_rle(rle)
+    RleError when it is not a valid one, or not of the frame's size when that is given (`validate_rle`)."""
+    runs = validate_rle(rle, height=height, width=width)
     h, w = _rle_size(rle)
     return _runs_to_mask(runs, h, w)
 

@@ -42,7 +42,14 @@ if TYPE_CHECKING:
 FORMAT = "obeyed-annotation/1"
 ANNOTATIONS_SUFFIX = ".annotations"
 _FRAME_JSON = re.compile(r"^(\d{6})\.json$")
-_threads_lock = threading.Lock()
+_locks_guard = threading.Lock()
+_episode_locks: dict[str, threading.Lock] = {}  # one per annotations folder: episodes never wait on each other
+
+
+def _episode_lock(root: Path) -> threading.Lock:
+    key = str(Path(root).resolve())
+    with _locks_guard:
+        return _episode_locks.setdefault(key, threading.Lock())
 
 
 class ConflictError(RuntimeError):
@@ -144,9 +151,10 @@ class AnnotationStore:
 
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
-        """One writer at a time: a thread lock (flock is per open file) plus flock (other processes)."""
+        """One writer per episode at a time: this episode's thread lock (flock is per open file) plus
+        flock (other processes). Saves on other episodes take other locks and never wait for this one."""
         self.root.mkdir(parents=True, exist_ok=True)
-        with _threads_lock, open(self.root / ".lock", "a+b") as f:
+        with _episode_lock(self.root), open(self.root / ".lock", "a+b") as f:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX)
             try:
                 yield
@@ -211,6 +219,10 @@ class AnnotationStore:
         masks = fg.decode_label_layers(layers, len(items), h, w) if items else np.zeros((0, h, w), bool)
         instances = [Instance(int(it["id"]), it["class"], str(it.get("name", "")), masks[k])
                      for k, it in enumerate(items)]
+        return self._record(view, doc, instances)
+
+    def _record(self, view: View, doc: dict[str, Any], instances: list[Instance]) -> FrameRecord:
+        w, h = int(doc["width"]), int(doc["height"])
         return FrameRecord(
             view=view, frame=int(doc["frame"]), revision=int(doc["revision"]), reviewed=bool(doc["reviewed"]),
             source=str(doc["source"]), width=w, height=h, instances=instances,
@@ -232,10 +244,13 @@ class AnnotationStore:
         source: str = "edit",
         extra: dict[str, Any] | None = None,
     ) -> FrameRecord:
-        """Write a new revision made from `base_revision`; ConflictError if that is no longer current.
+        """Write a new revision made from `base_revision` and return it, as written (the caller answers
+        with this record, never with a re-read that another save may have replaced meanwhile);
+        ConflictError if `base_revision` is no longer current.
 
-        `reviewed=None` keeps the current flag (an edit of an accepted frame stays accepted until the
-        operator says otherwise).
+        The masks are PNG-encoded once, before the lock is taken: the lock covers only the revision check
+        and the writes. `reviewed=None` keeps the current flag (an edit of an accepted frame stays
+        accepted until the operator says otherwise).
         """
         ids = [inst.id for inst in instances]
         if len(set(ids)) != len(ids):
@@ -243,6 +258,7 @@ class AnnotationStore:
         for inst in instances:
             if inst.mask.shape != (height, width):
                 raise ValueError(f"instance {inst.id}: mask {inst.mask.shape} != frame {(height, width)}")
+        pngs = fg.encode_label_layers(np.stack([i.mask for i in instances])) if instances else []
         with self._locked():
             current = self._read_json(self._current_path(view, frame))
             cur_rev = int(current["revision"]) if current else 0
@@ -250,16 +266,14 @@ class AnnotationStore:
                 raise ConflictError(view, frame, int(base_revision), cur_rev)
             rev = cur_rev + 1
             stem = f"{_frame(frame):06d}.r{rev:04d}"
-            rel_layers = []
-            if instances:
-                for k, png in enumerate(fg.encode_label_layers(np.stack([i.mask for i in instances]))):
-                    rel = f"revisions/{stem}.l{k}.png"
-                    write_bytes(self._view_dir(view) / rel, png)
-                    rel_layers.append(rel)
+            rel_layers = [f"revisions/{stem}.l{k}.png" for k in range(len(pngs))]
+            for rel, png in zip(rel_layers, pngs, strict=True):
+                write_bytes(self._view_dir(view) / rel, png)
             keep_reviewed = bool(current["reviewed"]) if current else False
             doc = self._doc(view, frame, rev, cur_rev, keep_reviewed if reviewed is None else bool(reviewed),
                             source, width, height, instances, rel_layers, extra)
-            return self._commit(view, doc)
+            self._commit(view, doc)
+        return self._record(view, doc, instances)
 
     def set_reviewed(self, view: View, frame: int, reviewed: bool, *, base_revision: int,
                      source: str = "accept") -> FrameRecord:
@@ -271,7 +285,8 @@ class AnnotationStore:
                 raise ConflictError(view, frame, int(base_revision), cur_rev)
             doc = {**current, "revision": cur_rev + 1, "base_revision": cur_rev, "reviewed": bool(reviewed),
                    "source": source, "saved_at": time.time()}
-            return self._commit(view, doc)
+            self._commit(view, doc)
+            return self._decode(view, doc)  # the masks are the previous revision's, read under the lock
 
     def _doc(self, view: View, frame: int, rev: int, base: int, reviewed: bool, source: str, width: int,
              height: int, instances: list[Instance], layers: list[str],
@@ -284,11 +299,10 @@ class AnnotationStore:
             "layers": layers, "extra": dict(extra or {}),
         }  # fmt: skip
 
-    def _commit(self, view: View, doc: dict[str, Any]) -> FrameRecord:
+    def _commit(self, view: View, doc: dict[str, Any]) -> None:
         frame, rev = int(doc["frame"]), int(doc["revision"])
         write_json(self._revision_path(view, frame, rev), doc)
         write_json(self._current_path(view, frame), doc)  # the commit point
-        return self._decode(view, doc)
 
 
 def _frame(frame: int) -> int:
@@ -381,6 +395,19 @@ def image_size(reader: EpisodeReader, view: View, frame: int) -> tuple[int, int]
     return int(msg["width"]), int(msg["height"])
 
 
+def recorded_offers(rv: RecordedView) -> list[str]:
+    """What the recording offers as a starting point for one view: "proposals" and/or "ground_truth"."""
+    return [s for s, ok in (("proposals", rv.proposals is not None),
+                            ("ground_truth", rv.seg is not None and bool(rv.seg_ids))) if ok]
+
+
+def saved_annotation(reader: EpisodeReader, record: FrameRecord) -> FrameAnnotation:
+    """The annotation a save just wrote, as the operator sees it (from `record`, never a re-read)."""
+    rv = recorded_frame(reader, record.frame).view(record.view)
+    return FrameAnnotation(record.view, record.frame, record.width, record.height, record.instances,
+                           "correction", record, recorded_offers(rv))
+
+
 def frame_annotation(
     reader: EpisodeReader,
     store: AnnotationStore,
@@ -398,11 +425,9 @@ def frame_annotation(
         raise IndexError(f"frame {frame} out of range (episode has {len(reader)} frames)")
     record = store.load(view, frame) if source == "correction" else None
     rv = recorded_frame(reader, frame).view(view)
-    offered = [s for s, ok in (("proposals", rv.proposals is not None),
-                               ("ground_truth", rv.seg is not None and bool(rv.seg_ids))) if ok]
     if record is not None:
         return FrameAnnotation(view, frame, record.width, record.height, record.instances, "correction",
-                               record, offered)
+                               record, recorded_offers(rv))
     instances, got = recorded_instances(rv, "auto" if source == "correction" else source)
     w, h = image_size(reader, view, frame)
-    return FrameAnnotation(view, frame, w, h, instances, got, None, offered)
+    return FrameAnnotation(view, frame, w, h, instances, got, None, recorded_offers(rv))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from pathlib import Path
 
@@ -178,3 +179,60 @@ def test_bad_input_is_refused(episode: Path) -> None:
     with pytest.raises(ValueError, match="view"):
         store.load("top", 0)  # type: ignore[arg-type]
     assert store.save("base", 0, [], base_revision=0, width=W, height=H).instances == []
+
+
+def test_a_save_returns_the_record_it_wrote(episode: Path) -> None:
+    store = AnnotationStore(episode)
+    rec = store.save("base", 2, instances(), base_revision=0, width=W, height=H, extra={"why": "test"})
+    assert (rec.revision, rec.base_revision, rec.extra) == (1, 0, {"why": "test"})
+    assert same(rec.instances, instances())
+    other = store.save("base", 2, instances(shift=4), base_revision=1, width=W, height=H)
+    assert same(rec.instances, instances()) and same(other.instances, instances(shift=4))
+    flipped = store.set_reviewed("base", 2, True, base_revision=2)
+    assert (flipped.revision, flipped.reviewed) == (3, True) and same(flipped.instances, instances(shift=4))
+
+
+def test_one_episodes_save_never_waits_for_another_episodes_lock(episode: Path) -> None:
+    other = episode.with_name("ep1.mcap")
+    other.write_bytes(episode.read_bytes())
+    held, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        with AnnotationStore(episode)._locked():
+            held.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    assert held.wait(10)
+    saver = threading.Thread(target=lambda: AnnotationStore(other).save(
+        "base", 0, instances(), base_revision=0, width=W, height=H))
+    saver.start()
+    saver.join(10)
+    finished = not saver.is_alive()
+    release.set()
+    holder.join()
+    saver.join()
+    assert finished, "a save on ep1 waited for the lock of ep0"
+    assert AnnotationStore(other).revision("base", 0) == 1
+
+
+def test_masks_are_encoded_before_the_lock_is_taken(episode: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    store = AnnotationStore(episode)
+    locked = []
+    real_lock, real_encode = store._locked, store_mod.fg.encode_label_layers
+
+    @contextlib.contextmanager
+    def spy_lock():  # noqa: ANN202
+        with real_lock():
+            locked.append(True)
+            yield
+            locked.pop()
+
+    def spy_encode(masks: np.ndarray) -> list[bytes]:
+        assert not locked, "label layers PNG-encoded while holding the episode lock"
+        return real_encode(masks)
+
+    monkeypatch.setattr(store, "_locked", spy_lock)
+    monkeypatch.setattr(store_mod.fg, "encode_label_layers", spy_encode)
+    assert store.save("base", 1, instances(), base_revision=0, width=W, height=H).revision == 1

@@ -4,6 +4,7 @@ stale), accept, propagate, history and the export job."""
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -204,3 +205,83 @@ def test_export_job(client: TestClient, tmp_path: Path) -> None:
     assert again["state"] == "failed" and "overwrite" in again["error"]
     assert client.post("/api/annotate/export", json={"name": "../escape"}).status_code == 422
     assert client.get("/api/annotate/export/nope").status_code == 404
+
+
+def test_every_concurrent_save_is_answered_with_its_own_revision(client: TestClient,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """8 tabs x 5 saves on one frame: each answer carries the revision and masks that save wrote, and a
+    save made from a revision someone else has replaced is refused with 409."""
+    from obeyed_core.annotate.store import AnnotationStore
+
+    real_save = AnnotationStore.save
+
+    def slow_after_commit(self, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        rec = real_save(self, *a, **k)
+        time.sleep(0.25)  # the lock is released: a busy server lets other saves commit here
+        return rec
+
+    monkeypatch.setattr(AnnotationStore, "save", slow_after_commit)
+    answers: list[tuple[int, np.ndarray, dict]] = []
+    conflicts: list[dict] = []
+    lock = threading.Lock()
+    barrier = threading.Barrier(8)
+
+    def tab(k: int) -> None:
+        base = 0
+        barrier.wait()
+        for n in range(5):
+            mine = np.zeros((H, W), bool)
+            mine[k * 7 : k * 7 + 5, n * 15 : n * 15 + 3 + k] = True  # unique to this tab and attempt
+            r = client.put(FRAME, json={"base_revision": base, "instances": [instance_json(1, "object",
+                                                                                           f"t{k}n{n}", mine)]})
+            with lock:
+                if r.status_code == 409:
+                    conflicts.append(r.json()["detail"])
+                    base = r.json()["detail"]["current_revision"]
+                    continue
+                assert r.status_code == 200, r.text
+                answers.append((k * 10 + n, mine, r.json()))
+            base = r.json()["revision"]
+
+    threads = [threading.Thread(target=tab, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(answers) + len(conflicts) == 40 and answers
+    revisions = [d["revision"] for _, _, d in answers]
+    assert sorted(revisions) == list(range(1, len(answers) + 1))  # one answer per revision
+    for tag, mine, d in answers:
+        (inst,) = d["instances"]
+        assert inst["name"] == f"t{tag // 10}n{tag % 10}", (tag, d["revision"])
+        assert np.array_equal(rle_decode(inst["rle"]), mine)
+        stored = client.get(f"{FRAME}/history").json()["revisions"][d["revision"] - 1]
+        assert stored["revision"] == d["revision"]
+    for c in conflicts:
+        assert c["base_revision"] < c["current_revision"]
+
+
+@pytest.mark.parametrize("counts", ["", "0", [H * W + 10, -10], [2**32, 0], [2**64], [0.5, H * W - 0.5]])
+def test_a_bad_rle_is_422_with_the_reason_and_nothing_is_stored(client: TestClient, tmp_path: Path,
+                                                               counts: object) -> None:
+    body = {"base_revision": 0, "instances": [{"id": 1, "class": "object", "rle": {"size": [H, W],
+                                                                                   "counts": counts}}]}
+    r = client.put(FRAME, json=body)
+    assert r.status_code == 422, r.text
+    err = r.json()["detail"][0]  # a float count fails both forms of the union: two errors
+    assert err["loc"][:3] == ["body", "instances", 0] and ("RLE" in err["msg"] or err["loc"][3] == "rle")
+    assert client.get(FRAME).json()["revision"] == 0
+    assert not (tmp_path / "episodes" / "demo.annotations" / "base").exists()
+
+
+def test_too_many_instances_or_too_big_a_body_is_refused(client: TestClient) -> None:
+    from app.annotate import MAX_BODY_BYTES, MAX_INSTANCES
+
+    one = instance_json(1, "object", "", masks(1)[0])
+    many = [{**one, "id": k + 1} for k in range(MAX_INSTANCES + 1)]
+    r = client.put(FRAME, json={"base_revision": 0, "instances": many})
+    assert r.status_code == 422 and str(MAX_INSTANCES) in r.text
+    big = b'{"base_revision": 0, "instances": [], "pad": "' + b"x" * MAX_BODY_BYTES + b'"}'
+    r = client.put(FRAME, content=big, headers={"content-type": "application/json"})
+    assert r.status_code == 413 and "bytes" in r.json()["detail"]
+    assert client.get(FRAME).json()["revision"] == 0

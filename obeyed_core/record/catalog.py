@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -38,6 +40,8 @@ from obeyed_core.types import VIEWS
 
 #: "recording": a ".part" a recorder is still writing (it holds a lock on it); never recovered.
 Status = Literal["ok", "crashed", "corrupt", "recording"]
+#: What a damaged or foreign file raises while its summary or index is read.
+READ_ERRORS: tuple[type[BaseException], ...] = (McapError, ValueError, EOFError, struct.error, zlib.error)
 #: Channels every recorded step has.
 CORE_TOPICS: tuple[str, ...] = (
     *(f"/{v}/{k}" for v in VIEWS for k in ("rgb", "calibration")), "/tf", "/instruction", STEP_TOPIC,
@@ -85,35 +89,54 @@ def _summary_row(path: Path, status: Status, meta: dict[str, Any], **kw: Any) ->
     )  # fmt: skip
 
 
+def _ends_finished(path: Path) -> bool:
+    """The file ends with the MCAP magic: it claims to be a finished recording."""
+    with open(path, "rb") as f:
+        size = f.seek(0, os.SEEK_END)
+        f.seek(max(0, size - len(MAGIC)))
+        return size >= 2 * len(MAGIC) and f.read() == MAGIC
+
+
+def _row_from_summary(path: Path) -> EpisodeSummary | None:
+    """The catalog row from the file's summary (no message read); None when it has no usable summary."""
+    if not _ends_finished(path):
+        return None  # unfinished: do not parse its tail as a summary
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None or summary.statistics is None:
+            return None
+        md = {m.name: metadata_values(dict(m.metadata)) for m in reader.iter_metadata()}
+        stats = summary.statistics
+        step_ids = [c.id for c in summary.channels.values() if c.topic == STEP_TOPIC]
+        frames = sum(stats.channel_message_counts.get(i, 0) for i in step_ids)
+        duration = (stats.message_end_time - stats.message_start_time) * 1e-9 if frames > 1 else 0.0
+        return _summary_row(path, "ok", md.get("episode", {}), frames=frames, duration_s=duration,
+                            outcome=md.get("outcome"))
+
+
 def summarize_episode(path: str | Path) -> EpisodeSummary:
-    """Catalog row of one file, from its summary when it has one (no message is read)."""
+    """Catalog row of one file, from its summary when it has one, checked by opening the file's index
+    (message indexes only, never an image): a file that does not open, or that ends like a finished
+    recording but whose summary does not read, is "corrupt" with the reason in `error`. (A flipped bit
+    inside a chunk's data only shows when that chunk is read: the frame routes answer it with a 422.)"""
     path = Path(path)
     try:
-        with open(path, "rb") as f:
-            size = f.seek(0, os.SEEK_END)
-            f.seek(max(0, size - len(MAGIC)))
-            if size < 2 * len(MAGIC) or f.read() != MAGIC:
-                raise McapError("no footer")  # unfinished: do not parse its tail as a summary
-            f.seek(0)
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is not None and summary.statistics is not None:
-                md = {m.name: metadata_values(dict(m.metadata)) for m in reader.iter_metadata()}
-                stats = summary.statistics
-                step_ids = [c.id for c in summary.channels.values() if c.topic == STEP_TOPIC]
-                frames = sum(stats.channel_message_counts.get(i, 0) for i in step_ids)
-                duration = (stats.message_end_time - stats.message_start_time) * 1e-9 if frames > 1 else 0.0
-                return _summary_row(path, "ok", md.get("episode", {}), frames=frames, duration_s=duration,
-                                    outcome=md.get("outcome"))
-    except (McapError, ValueError, OSError, EOFError, UnicodeDecodeError):
-        pass  # no usable summary: scan below
+        row = _row_from_summary(path)
+    except (*READ_ERRORS, OSError):
+        row = None  # no usable summary: scan below
     try:
         with EpisodeReader(path) as ep:
+            if row is not None and ep.status == "ok":
+                return row
+            if ep.status != "ok" and _ends_finished(path) and not path.name.endswith(PART_SUFFIX):
+                reason = "; ".join(ep.problems) or "the file ends like a finished recording but has no footer"
+                return _summary_row(path, "corrupt", ep.meta, error=f"damaged finished recording: {reason}")
             status: Status = "ok" if ep.status == "ok" else "recording" if is_recording(path) else "crashed"
             return _summary_row(path, status, ep.meta, frames=len(ep),
                                 duration_s=ep.duration_s, outcome=ep.outcome, error="; ".join(ep.problems))
-    except (McapError, ValueError, OSError) as e:
-        return _summary_row(path, "corrupt", {}, error=str(e))
+    except (*READ_ERRORS, OSError) as e:
+        return _summary_row(path, "corrupt", {}, error=f"{type(e).__name__}: {e}")
 
 
 def list_episodes(directory: str | Path) -> list[EpisodeSummary]:
@@ -288,8 +311,8 @@ def check_episode(path: str | Path, *, recover: bool = False) -> CheckReport:
     path = Path(path)
     try:
         ep = EpisodeReader(path)
-    except (CorruptEpisode, McapError, ValueError, OSError) as e:
-        return CheckReport(path=path, ok=False, status="corrupt", problems=[str(e)])
+    except (CorruptEpisode, *READ_ERRORS, OSError) as e:
+        return CheckReport(path=path, ok=False, status="corrupt", problems=[f"{type(e).__name__}: {e}"])
     with ep:
         problems, topics = _check_reader(ep)
         status: Status = "ok" if ep.status == "ok" else "recording" if is_recording(path) else "crashed"

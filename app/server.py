@@ -1,7 +1,8 @@
 """The studio's HTTP side (FastAPI): health, the live status as JSON, the episode catalog, static assets.
 
 It runs in the studio process beside viser (uvicorn in a thread, see studio.py) so scripts and the
-annotation page (a later issue mounts it here) can read what the operator sees without a websocket.
+annotation page (app/annotate.py, mounted here) can read what the operator sees without a websocket.
+Every validation error is a 422 that serialises, NaN in the body included (app/errors.py).
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from typing import Any, Protocol
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+
+from app.errors import install_error_handlers
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "frontend_assets"
 
@@ -55,6 +58,7 @@ def episode_catalog(episodes_dir: Path) -> list[dict[str, Any]]:
 def create_app(state: StudioState) -> FastAPI:
     """The FastAPI app of one studio; `state` is read on every request (no caching)."""
     app = FastAPI(title="OBEYED Studio", version="0.1.0")
+    install_error_handlers(app)
 
     @app.get("/healthz")
     def healthz() -> JSONResponse:
@@ -72,7 +76,7 @@ def create_app(state: StudioState) -> FastAPI:
             raise HTTPException(status_code=500, detail=f"cannot read {state.episodes_dir}: {e}") from e
         return JSONResponse({"dir": str(state.episodes_dir), "episodes": rows})
 
-    # The mask-correction page (issue 5) and its JSON API, on the same episodes.
+    # The mask-correction page and its JSON API, on the same episodes.
     from app.annotate import create_annotation_router
 
     app.include_router(create_annotation_router(Path(state.episodes_dir)))

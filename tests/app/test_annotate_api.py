@@ -285,3 +285,21 @@ def test_too_many_instances_or_too_big_a_body_is_refused(client: TestClient) -> 
     r = client.put(FRAME, content=big, headers={"content-type": "application/json"})
     assert r.status_code == 413 and "bytes" in r.json()["detail"]
     assert client.get(FRAME).json()["revision"] == 0
+
+
+@pytest.mark.parametrize("raw", ['{"val_fraction": NaN}', '{"val_fraction": Infinity}', '{"every_n": -Infinity}'])
+def test_non_finite_numbers_in_a_body_get_a_plain_json_422(tmp_path: Path, raw: str) -> None:
+    from app.server import create_app
+
+    class Studio:
+        episodes_dir = tmp_path / "episodes"
+
+        def status_json(self) -> dict:
+            return {}
+
+    client = TestClient(create_app(Studio()), raise_server_exceptions=False)
+    r = client.post("/api/annotate/export", content=raw, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    (err,) = r.json()["detail"]  # strict JSON: json.loads above would accept NaN, so check the text too
+    assert err["loc"][-1] in ("val_fraction", "every_n") and "NaN" not in r.text.replace('"NaN"', "")
+    assert err["input"] in ("NaN", "Infinity", "-Infinity")

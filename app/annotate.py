@@ -54,6 +54,7 @@ from obeyed_core.annotate.store import (
     image_size,
     saved_annotation,
 )
+from obeyed_core.atomic import OutsideFolderError, contained
 from obeyed_core.masks import RleError, rle_decode, rle_uncompressed
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import EpisodeReader
@@ -167,6 +168,7 @@ def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         400: (Reason, "the request cannot be carried out (the reason says why)"),
         404: (Reason, "no such episode, frame, view image or job"),
         409: (Conflict, "made from a stale revision, or the same export is already running"),
+        403: (Reason, "a link in the episodes or exports folder leads out of it: refused"),
         413: (Reason, f"request body over {MAX_BODY_BYTES} bytes"),
     }
     return {c: {"model": models[c][0], "description": models[c][1]} for c in codes}
@@ -192,6 +194,8 @@ class _AnnotationRoute(APIRoute):
                     return JSONResponse({"detail": too_big}, status_code=413)
             try:
                 return await handler(request)
+            except OutsideFolderError as e:
+                return JSONResponse({"detail": str(e)}, status_code=403)
             except EPISODE_READ_ERRORS as e:
                 name = request.path_params.get("name", "?")
                 return JSONResponse({"detail": [{"loc": ["path", "name"], "type": "value_error",
@@ -341,6 +345,10 @@ def _episode_path(episodes_dir: Path, name: str) -> Path:
         raise HTTPException(404, f"no episode {name!r}")
     for cand in (episodes_dir / f"{name}.mcap", episodes_dir / f"{name}.mcap.part"):
         if cand.is_file():
+            try:
+                contained(cand, episodes_dir)
+            except OutsideFolderError as e:
+                raise HTTPException(404, f"episode {name!r}: {e}") from e
             return cand
     raise HTTPException(404, f"no episode {name!r} in {episodes_dir}")
 
@@ -365,7 +373,7 @@ def _episode_routes(router: APIRouter, ctx: _Ctx, episode_dep: Callable[..., Ope
     def episodes() -> JSONResponse:
         return JSONResponse({"dir": str(ctx.episodes_dir), "episodes": _catalog_rows(ctx.episodes_dir)})
 
-    @router.get("/api/annotate/episodes/{name}", responses=_responses(404))
+    @router.get("/api/annotate/episodes/{name}", responses=_responses(403, 404))
     def episode(ep: OpenEpisode = Depends(episode_dep)) -> JSONResponse:  # noqa: B008
         return JSONResponse(_episode_json(ep))
 
@@ -380,14 +388,15 @@ def _episode_routes(router: APIRouter, ctx: _Ctx, episode_dep: Callable[..., Ope
         return Response(fg.unb64(msg["data"]), media_type=media, headers={"Cache-Control": "max-age=3600"})
 
     @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}", response_model=FrameOut,
-                responses=_responses(404))
+                responses=_responses(403, 404))
     def get_frame(fr: OpenFrame = Depends(frame_dep),  # noqa: B008
                   source: Literal["correction", "auto", "proposals", "ground_truth"] = "correction",
                   ) -> JSONResponse:
         return JSONResponse(_frame_json(fr.ep.name, frame_annotation(fr.ep.reader, fr.ep.store, fr.view, fr.i,
                                                                      source=source)))
 
-    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/propagate", responses=_responses(400, 404, 413))
+    @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/propagate",
+                 responses=_responses(400, 403, 404, 413))
     def propagate_frame(body: PropagateBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         try:
             result = propagate(fr.ep.path, fr.view, fr.i, body.n, reader=fr.ep.reader)
@@ -397,14 +406,14 @@ def _episode_routes(router: APIRouter, ctx: _Ctx, episode_dep: Callable[..., Ope
                              "stopped_at": result.stopped_at, "reason": result.reason,
                              "methods": {str(k): v for k, v in result.methods.items()}})
 
-    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/history", responses=_responses(404))
+    @router.get("/api/annotate/episodes/{name}/frames/{i}/{view}/history", responses=_responses(403, 404))
     def history(fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         return JSONResponse({"revisions": [asdict(s) for s in fr.ep.store.history(fr.view, fr.i)]})
 
 
 def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None:
     @router.put("/api/annotate/episodes/{name}/frames/{i}/{view}", response_model=FrameOut,
-                responses=_responses(404, 409, 413))
+                responses=_responses(403, 404, 409, 413))
     def save_frame(body: SaveBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         w, h = fr.size()
         items = _decode_instances(body.instances, w, h)
@@ -416,7 +425,7 @@ def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None
         return JSONResponse(_frame_json(fr.ep.name, saved_annotation(fr.ep.reader, rec)))
 
     @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/accept", response_model=FrameOut,
-                 responses=_responses(404, 409, 413))
+                 responses=_responses(403, 404, 409, 413))
     def accept_frame(body: AcceptBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         w, h = fr.size()
         store, view, i = fr.ep.store, fr.view, fr.i
@@ -438,12 +447,16 @@ def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None
 
 def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
     @router.post("/api/annotate/export", status_code=202, response_model=JobOut,
-                 responses=_responses(409, 413))
+                 responses=_responses(403, 409, 413))
     def start_export(body: ExportBody) -> JSONResponse:
         name = body.name or f"seg-{body.format}-{time.strftime('%Y%m%d-%H%M%S')}"
         if not _NAME.match(name) or name.startswith("."):
             raise _invalid(["body", "name"], f"export name {name!r}: use letters, digits, '.', '_' or '-'")
         out = ctx.exports_root / name
+        try:
+            contained(out, ctx.exports_root)
+        except OutsideFolderError as e:
+            raise HTTPException(403, str(e)) from e
         job = ctx.jobs.start(out)
         if job is None:
             raise HTTPException(409, {"message": f"an export to {out} is already running"})
@@ -477,7 +490,8 @@ def _run_export(ctx: _Ctx, body: ExportBody, job: _Job) -> None:
 
 # --- JSON of what the routes answer -------------------------------------------------------------------
 def _catalog_rows(episodes_dir: Path) -> list[dict[str, Any]]:
-    """Openable episodes with their reviewed / edited counts (corrupt ones are listed by /api/episodes)."""
+    """Openable episodes with their reviewed / edited counts (corrupt ones, and ones whose annotations
+    folder links out of the episodes folder, are left out; /api/episodes lists them with the reason)."""
     from obeyed_core.record.catalog import list_episodes
 
     if not episodes_dir.is_dir():
@@ -486,7 +500,10 @@ def _catalog_rows(episodes_dir: Path) -> list[dict[str, Any]]:
     for s in list_episodes(episodes_dir):
         if s.status == "corrupt":
             continue
-        frames = {v: AnnotationStore(s.path).frames(v) for v in VIEWS}
+        try:
+            frames = {v: AnnotationStore(s.path).frames(v) for v in VIEWS}
+        except OutsideFolderError:
+            continue  # its annotations folder links elsewhere: its routes answer 403
         rows.append({
             "name": s.name, "frames": s.frames, "status": s.status, "scenario": s.scenario, "seed": s.seed,
             "reviewed": {v: sum(1 for st in frames[v].values() if st.reviewed) for v in VIEWS},

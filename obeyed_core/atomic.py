@@ -1,4 +1,6 @@
-"""Atomic file writes (temp file in the same folder + os.replace): a crash never leaves half a file."""
+"""Atomic file writes (temp file in the same folder + os.replace, then an fsync of the folder so the
+rename itself survives a power cut): a crash never leaves half a file. And `contained`, the check that a
+path still lies inside its folder once every symlink on the way is resolved."""
 
 from __future__ import annotations
 
@@ -11,6 +13,26 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+
+class OutsideFolderError(ValueError):
+    """A path that leads out of the folder it must stay in (a symlink pointing elsewhere)."""
+
+
+def contained(path: str | Path, folder: str | Path) -> Path:
+    """`path` resolved (symlinks followed); OutsideFolderError when that is not inside `folder` resolved."""
+    real, root = Path(path).resolve(), Path(folder).resolve()
+    if real != root and not real.is_relative_to(root):
+        raise OutsideFolderError(f"{path} leads to {real}, outside {root}: links out of the folder are refused")
+    return real
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_bytes(path: Path, data: bytes) -> Path:
@@ -26,6 +48,7 @@ def write_bytes(path: Path, data: bytes) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(path.parent)  # the rename is a change to the folder: make it durable too
     return path
 
 

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from obeyed_core.atomic import write_bytes, write_json
+from obeyed_core.atomic import contained, write_bytes, write_json
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import PROPOSAL_CLASSES, VIEWS, CameraFrame, ProposalClass, Proposals, SegInfo, View
 
@@ -139,8 +139,13 @@ class AnnotationStore:
 
     # --- paths ----------------------------------------------------------------------------------------
     def _view_dir(self, view: View) -> Path:
+        """The view's folder; OutsideFolderError when a link on the way leads out of the episode's folder
+        (a `.annotations` or view link elsewhere would make saves write there)."""
         if view not in VIEWS:
             raise ValueError(f"unknown view {view!r}; choose from {VIEWS}")
+        folder = self.episode_path.parent
+        contained(self.root, folder)
+        contained(self.root / view / "revisions", folder)
         return self.root / view
 
     def _current_path(self, view: View, frame: int) -> Path:
@@ -153,6 +158,7 @@ class AnnotationStore:
     def _locked(self) -> Iterator[None]:
         """One writer per episode at a time: this episode's thread lock (flock is per open file) plus
         flock (other processes). Saves on other episodes take other locks and never wait for this one."""
+        contained(self.root, self.episode_path.parent)
         self.root.mkdir(parents=True, exist_ok=True)
         with _episode_lock(self.root), open(self.root / ".lock", "a+b") as f:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX)

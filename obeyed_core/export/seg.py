@@ -39,7 +39,7 @@ from obeyed_core.annotate.store import (
     recorded_frame,
     recorded_instances,
 )
-from obeyed_core.atomic import write_bytes, write_json
+from obeyed_core.atomic import contained, write_bytes, write_json
 from obeyed_core.masks import (
     join_parts,
     mask_to_polygons,
@@ -168,7 +168,7 @@ def export_seg(
     for v in views:
         if v not in VIEWS:
             raise ValueError(f"unknown view {v!r}; choose from {VIEWS}")
-    out = Path(out).resolve()
+    out = contained(out, Path(out).parent)  # a linked export folder would be written where it points
     _check_target(out, overwrite)
 
     report = ExportReport(out=out, fmt=fmt, classes=[], splits={s: SplitReport() for s in SPLITS})

@@ -22,6 +22,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from obeyed_core.atomic import OutsideFolderError, contained
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import MAGIC, CorruptEpisode, EpisodeReader, metadata_values
 from obeyed_core.record.writer import (
@@ -151,7 +152,16 @@ def list_episodes(directory: str | Path) -> list[EpisodeSummary]:
     files = sorted(d.glob("*.mcap"))
     finished = {p.name for p in files}
     parts = [p for p in sorted(d.glob(f"*.mcap{PART_SUFFIX}")) if p.name[: -len(PART_SUFFIX)] not in finished]
-    return sorted((summarize_episode(p) for p in files + parts), key=lambda s: (s.name, s.path.name))
+    return sorted((_summarize_contained(p, d) for p in files + parts), key=lambda s: (s.name, s.path.name))
+
+
+def _summarize_contained(path: Path, folder: Path) -> EpisodeSummary:
+    """A file linked from outside the folder is listed as corrupt, never opened."""
+    try:
+        contained(path, folder)
+    except OutsideFolderError as e:
+        return EpisodeSummary(path=path, name=episode_name(path), status="corrupt", error=str(e))
+    return summarize_episode(path)
 
 
 # --- check / recover ----------------------------------------------------------------------------------

@@ -240,6 +240,9 @@ def _plan_episode(path: Path, keys: dict[str, tuple[View, str]]) -> _Plan | Skip
         return SkippedEpisode(path, f"does not open: {e}")
     with ep:
         n_steps = len(ep)
+        damaged = ep.verify_chunks()  # a flipped bit: skip it now, not abort the export half-way
+        if damaged:
+            return SkippedEpisode(path, f"damaged: {'; '.join(damaged)}")
         if ep.status != "ok" or ep.outcome is None:
             return SkippedEpisode(path, "unfinished recording (crashed?); recover it with `obeyed episodes check "
                                         "--recover` and export the recovered file")
@@ -509,6 +512,7 @@ def export_lerobot(
         plans = [p for p in plans if p.shapes == ref]
     for sk in skipped:
         log.warning("export lerobot: skipping %s: %s", sk.path, sk.reason)
+        print(f"export lerobot: skipped {sk.path.name}: {sk.reason}", file=sys.stderr)
     if not plans:
         raise ValueError(f"nothing to export from {src}: "
                          + "; ".join(f"{s.path.name}: {s.reason}" for s in skipped))

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+from mcap.exceptions import McapError
 from PIL import Image
 from tqdm import tqdm
 
@@ -50,7 +51,7 @@ from obeyed_core.masks import (
     yolo_row,
 )
 from obeyed_core.record import foxglove as fg
-from obeyed_core.record.catalog import list_episodes
+from obeyed_core.record.catalog import EpisodeSummary, list_episodes
 from obeyed_core.record.reader import EpisodeFrame, EpisodeReader
 from obeyed_core.types import PROPOSAL_CLASSES, VIEWS, View
 
@@ -85,6 +86,7 @@ class ExportReport:
     dropped_pixels: int = 0  # pixels of parts too thin to outline (YOLO / COCO polygons only)
     files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    skipped: list[dict[str, str]] = field(default_factory=list)  # {"episode", "reason"}: damaged, foreign
     seconds: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
@@ -101,6 +103,7 @@ class ExportReport:
         lines.append(f"  masks: {self.corrected_images} corrected, {self.recorded_images} recorded; "
                      f"skipped {self.skipped_unreviewed} unreviewed, {self.skipped_subsampled} subsampled, "
                      f"{self.no_annotation} without masks")
+        lines += [f"  skipped {s['episode']}: {s['reason']}" for s in self.skipped]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -172,18 +175,10 @@ def export_seg(
     _check_target(out, overwrite)
 
     report = ExportReport(out=out, fmt=fmt, classes=[], splits={s: SplitReport() for s in SPLITS})
-    rows = []
-    for s in list_episodes(episodes_dir):
-        if s.status == "corrupt":
-            report.warnings.append(f"{s.path.name}: unreadable, skipped ({s.error})")
-        elif s.frames == 0:
-            report.warnings.append(f"{s.path.name}: no complete frame, skipped")
-        else:
-            if s.status == "crashed":
-                report.warnings.append(f"{s.path.name}: crashed recording, its complete frames exported")
-            rows.append(s)
+    rows = _readable_episodes(Path(episodes_dir), report)
     if not rows:
-        raise ValueError(f"no readable episode in {episodes_dir}")
+        why = "; ".join(f"{s['episode']}: {s['reason']}" for s in report.skipped)
+        raise ValueError(f"no readable episode in {episodes_dir}" + (f" ({why})" if why else ""))
     by_name = {s.name: s for s in rows}
     if len(by_name) != len(rows):
         raise ValueError("two episode files share a name (a .mcap and a recovered copy?): export them apart")
@@ -235,6 +230,32 @@ def export_seg(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return report
+
+
+def _readable_episodes(episodes_dir: Path, report: ExportReport) -> list[EpisodeSummary]:
+    """The episodes to export. A damaged or foreign file is skipped and reported (in `report.skipped`
+    and one stderr line each), never a reason to abort the others: every chunk is decompressed and
+    CRC-checked first (a full read of the file, ~1 s per GB), so a flipped bit is found before any
+    image of that episode is written."""
+    rows = []
+    for s in list_episodes(episodes_dir):
+        reason = s.error if s.status == "corrupt" else ""
+        if not reason and s.frames:
+            try:
+                with EpisodeReader(s.path) as ep:
+                    reason = "; ".join(ep.verify_chunks())
+            except (McapError, ValueError, OSError) as e:
+                reason = str(e)
+        if reason:
+            report.skipped.append({"episode": s.name, "reason": f"unreadable: {reason}"})
+            print(f"export seg: skipped {s.path.name}: unreadable: {reason}", file=sys.stderr)
+        elif s.frames == 0:
+            report.warnings.append(f"{s.path.name}: no complete frame, skipped")
+        else:
+            if s.status == "crashed":
+                report.warnings.append(f"{s.path.name}: crashed recording, its complete frames exported")
+            rows.append(s)
+    return rows
 
 
 def _check_target(out: Path, overwrite: bool) -> None:

@@ -285,3 +285,23 @@ def test_encoder_choice() -> None:
         lr.pick_encoder("no-such-codec")
     with pytest.raises(ValueError, match="views"):
         lr.image_keys("depth")  # type: ignore[arg-type]
+
+
+def test_a_damaged_or_foreign_file_is_skipped_and_reported(episodes: Path, tmp_path: Path,
+                                                          caplog: pytest.LogCaptureFixture) -> None:
+    from obeyed_core.record import EpisodeReader
+
+    eps = tmp_path / "eps"
+    eps.mkdir()
+    data = (episodes / "ep_b.mcap").read_bytes()
+    (eps / "ep_b.mcap").write_bytes(data)
+    with EpisodeReader(eps / "ep_b.mcap") as ep:
+        at = ep.chunk_offsets[0] + 300
+    bad = bytearray(data)
+    bad[at] ^= 0xFF
+    (eps / "ep_bad.mcap").write_bytes(bytes(bad))
+    (eps / "foreign.mcap").write_bytes(b"PK\x03\x04 not a recording" * 30)
+    rep = export_lerobot(eps, tmp_path / "ds", progress=False)
+    assert [e.source.name for e in rep.episodes] == ["ep_b.mcap"]
+    assert {s.path.name for s in rep.skipped} == {"ep_bad.mcap", "foreign.mcap"}
+    assert "chunk" in next(s.reason for s in rep.skipped if s.path.name == "ep_bad.mcap")

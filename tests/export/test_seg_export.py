@@ -428,3 +428,37 @@ def test_train_seg_passes_the_paper_settings_offline(corrected: Path, tmp_path: 
     assert res.metrics == {"metrics/mAP50(M)": 0.5}
     with pytest.raises(FileNotFoundError, match="checkpoint"):
         train_seg(tmp_path / "y", model="yolo11l-seg.pt", project=tmp_path / "runs")
+
+
+def _damage_first_chunk(src: Path, dst: Path) -> Path:
+    from obeyed_core.record import EpisodeReader
+
+    with EpisodeReader(src) as ep:
+        at = ep.chunk_offsets[0] + 200
+    data = bytearray(src.read_bytes())
+    data[at] ^= 0xFF
+    dst.write_bytes(bytes(data))
+    return dst
+
+
+def test_a_damaged_or_foreign_file_is_skipped_and_reported(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    eps = tmp_path / "eps"
+    eps.mkdir()
+    record_proposals_episode(eps / "good.mcap", frames=2)
+    _damage_first_chunk(eps / "good.mcap", eps / "bad_chunk.mcap")
+    (eps / "foreign.mcap").write_bytes(b"PK\x03\x04 not a recording" * 30)
+    rep = export_seg(eps, tmp_path / "out", fmt="coco", val_fraction=0, progress=False)
+    assert {s["episode"] for s in rep.skipped} == {"bad_chunk", "foreign"}
+    assert all(s["reason"] for s in rep.skipped)
+    assert rep.splits["train"].episodes == ["good"] and rep.splits["train"].images == 4
+    assert rep.to_json()["skipped"] == rep.skipped
+    err = capsys.readouterr().err
+    assert err.count("export seg: skipped ") == 2 and "bad_chunk" in err
+
+
+def test_nothing_exportable_is_one_error(tmp_path: Path) -> None:
+    eps = tmp_path / "eps"
+    eps.mkdir()
+    (eps / "foreign.mcap").write_bytes(b"PK\x03\x04 not a recording" * 30)
+    with pytest.raises(ValueError, match="no readable episode.*foreign"):
+        export_seg(eps, tmp_path / "out", progress=False)

@@ -36,13 +36,13 @@ from collections import OrderedDict
 from collections.abc import Callable, Coroutine
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.routing import APIRoute
 from mcap.exceptions import McapError
-from pydantic import BaseModel, Field, StrictInt
+from pydantic import BaseModel, BeforeValidator, Field, StrictBool
 
 from obeyed_core.annotate.propagate import propagate
 from obeyed_core.annotate.store import (
@@ -73,44 +73,63 @@ EPISODE_READ_ERRORS = (McapError, ValueError, struct.error, zlib.error, EOFError
 
 
 # --- request and answer models -------------------------------------------------------------------------
+def _json_number(v: Any) -> Any:
+    """JSON Schema's number types: no strings, no booleans (pydantic's lax mode would take "3" and true);
+    an integral float such as 3.0 stays a valid integer, as JSON Schema says."""
+    if isinstance(v, str | bool):
+        raise ValueError(f"expected a JSON number, got {type(v).__name__}")
+    return v
+
+
+JsonInt = Annotated[int, BeforeValidator(_json_number)]
+JsonFloat = Annotated[float, BeforeValidator(_json_number)]
+
+
 class RleBody(BaseModel):
-    size: list[StrictInt] = Field(min_length=2, max_length=2)
-    counts: list[StrictInt] | str
+
+    size: list[JsonInt] = Field(min_length=2, max_length=2)
+    counts: list[JsonInt] | str
 
 
 class InstanceBody(BaseModel):
-    id: int = Field(ge=1)
+
+    id: JsonInt = Field(ge=1)
     cls: Literal["robot_arm", "object"] = Field(alias="class")
     name: str = ""
     rle: RleBody
 
 
 class SaveBody(BaseModel):
-    base_revision: int = Field(ge=0)
+
+    base_revision: JsonInt = Field(ge=0)
     instances: list[InstanceBody] = Field(max_length=MAX_INSTANCES)
-    reviewed: bool | None = None
+    reviewed: StrictBool | None = None
 
 
 class AcceptBody(BaseModel):
-    base_revision: int = Field(ge=0)
+
+    base_revision: JsonInt = Field(ge=0)
     # None: accept what is there (the saved or recorded masks)
     instances: list[InstanceBody] | None = Field(default=None, max_length=MAX_INSTANCES)
-    reviewed: bool = True
+    reviewed: StrictBool = True
 
 
 class PropagateBody(BaseModel):
-    n: int = Field(default=10, ge=1, le=500)
+
+    n: JsonInt = Field(default=10, ge=1, le=500)
 
 
 class ExportBody(BaseModel):
+
     format: Literal["yolo", "coco"] = "yolo"
     classes: Literal["two", "names"] = "two"
-    val_fraction: float = Field(default=0.2, ge=0.0, lt=1.0)
-    reviewed_only: bool = False
-    every_n: int = Field(default=1, ge=1)
+    val_fraction: JsonFloat = Field(default=0.2, ge=0.0, lt=1.0)
+    reviewed_only: StrictBool = False
+    every_n: JsonInt = Field(default=1, ge=1)
     views: list[ViewName] = Field(default_factory=lambda: list(VIEWS))
-    name: str | None = None  # folder name under the exports folder; default seg-<format>-<time>
-    overwrite: bool = False
+    # folder name under the exports folder; default seg-<format>-<time>
+    name: str | None = Field(default=None, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,119}$")
+    overwrite: StrictBool = False
 
 
 class Reason(BaseModel):
@@ -165,7 +184,7 @@ class JobOut(BaseModel):
 
 def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     models: dict[int, tuple[type[BaseModel], str]] = {
-        400: (Reason, "the request cannot be carried out (the reason says why)"),
+        400: (Reason, "a body that is not JSON, or a request that cannot be carried out (the reason says why)"),
         404: (Reason, "no such episode, frame, view image or job"),
         409: (Conflict, "made from a stale revision, or the same export is already running"),
         403: (Reason, "a link in the episodes or exports folder leads out of it: refused"),
@@ -413,7 +432,7 @@ def _episode_routes(router: APIRouter, ctx: _Ctx, episode_dep: Callable[..., Ope
 
 def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None:
     @router.put("/api/annotate/episodes/{name}/frames/{i}/{view}", response_model=FrameOut,
-                responses=_responses(403, 404, 409, 413))
+                responses=_responses(400, 403, 404, 409, 413))
     def save_frame(body: SaveBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         w, h = fr.size()
         items = _decode_instances(body.instances, w, h)
@@ -425,7 +444,7 @@ def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None
         return JSONResponse(_frame_json(fr.ep.name, saved_annotation(fr.ep.reader, rec)))
 
     @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/accept", response_model=FrameOut,
-                 responses=_responses(403, 404, 409, 413))
+                 responses=_responses(400, 403, 404, 409, 413))
     def accept_frame(body: AcceptBody, fr: OpenFrame = Depends(frame_dep)) -> JSONResponse:  # noqa: B008
         w, h = fr.size()
         store, view, i = fr.ep.store, fr.view, fr.i
@@ -447,7 +466,7 @@ def _save_routes(router: APIRouter, frame_dep: Callable[..., OpenFrame]) -> None
 
 def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
     @router.post("/api/annotate/export", status_code=202, response_model=JobOut,
-                 responses=_responses(403, 409, 413))
+                 responses=_responses(400, 403, 409, 413))
     def start_export(body: ExportBody) -> JSONResponse:
         name = body.name or f"seg-{body.format}-{time.strftime('%Y%m%d-%H%M%S')}"
         if not _NAME.match(name) or name.startswith("."):

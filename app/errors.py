@@ -13,8 +13,11 @@ import math
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 
 def plain_json(x: Any) -> Any:
@@ -39,6 +42,34 @@ async def validation_error_handler(request: Request, exc: Exception) -> JSONResp
     return JSONResponse({"detail": plain_json(errors)}, status_code=422)
 
 
+async def http_error_handler(request: Request, exc: Exception) -> Response:
+    """FastAPI's answer, except that a 405 lists in `Allow` every method of every route on the path
+    (Starlette lists only the first route that matched the path, e.g. GET where PUT is also served)."""
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 405:
+        methods = _methods_on_path(request.app.router.routes, {**request.scope, "method": "__none__"})
+        if methods:
+            allow = ", ".join(sorted(methods))
+            return JSONResponse({"detail": exc.detail}, status_code=405, headers={"Allow": allow})
+    return await http_exception_handler(request, exc)  # type: ignore[arg-type]
+
+
+def _methods_on_path(routes: list[Any], scope: dict[str, Any]) -> set[str]:
+    """Every method a route on the scope's path serves (included routers are walked into)."""
+    methods: set[str] = set()
+    for route in routes:
+        nested = getattr(route, "effective_candidates", None)  # FastAPI's wrapper of an included router
+        if callable(nested):
+            methods |= _methods_on_path(nested(), scope)
+            continue
+        match, _ = route.matches(scope)
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= set(route.methods)
+    return methods
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    """Validation errors as a 422 that always serialises (see the module docstring)."""
+    """Validation errors as a 422 that always serialises (see the module docstring); a 405 whose
+    `Allow` header names every method the path serves."""
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(StarletteHTTPException, http_error_handler)

@@ -9,7 +9,7 @@ hidden folder next to `out` and renamed into place at the end: an interrupted ex
 half-written dataset behind.
 
 YOLO-seg has neither holes nor multi-part instances. Holes are bridged into their outer contour (a
-zero-width cut, see masks.py); the parts of one instance are joined into one row the same way
+zero-width cut, see obeyed_core.masks); the parts of one instance are joined into one row the same way
 (`yolo_parts="join"`, what ultralytics' own COCO converter does), or written as one row per part
 (`yolo_parts="split"`). COCO keeps every mask exact as RLE (`coco_masks="rle"`), or as bridged polygons.
 """
@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+from mcap.exceptions import McapError
 from PIL import Image
 from tqdm import tqdm
 
@@ -39,8 +40,8 @@ from obeyed_core.annotate.store import (
     recorded_frame,
     recorded_instances,
 )
-from obeyed_core.atomic import write_bytes, write_json
-from obeyed_core.export.masks import (
+from obeyed_core.atomic import contained, write_bytes, write_json
+from obeyed_core.masks import (
     join_parts,
     mask_to_polygons,
     rle_area,
@@ -50,7 +51,7 @@ from obeyed_core.export.masks import (
     yolo_row,
 )
 from obeyed_core.record import foxglove as fg
-from obeyed_core.record.catalog import list_episodes
+from obeyed_core.record.catalog import EpisodeSummary, list_episodes
 from obeyed_core.record.reader import EpisodeFrame, EpisodeReader
 from obeyed_core.types import PROPOSAL_CLASSES, VIEWS, View
 
@@ -85,6 +86,7 @@ class ExportReport:
     dropped_pixels: int = 0  # pixels of parts too thin to outline (YOLO / COCO polygons only)
     files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    skipped: list[dict[str, str]] = field(default_factory=list)  # {"episode", "reason"}: damaged, foreign
     seconds: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
@@ -101,6 +103,7 @@ class ExportReport:
         lines.append(f"  masks: {self.corrected_images} corrected, {self.recorded_images} recorded; "
                      f"skipped {self.skipped_unreviewed} unreviewed, {self.skipped_subsampled} subsampled, "
                      f"{self.no_annotation} without masks")
+        lines += [f"  skipped {s['episode']}: {s['reason']}" for s in self.skipped]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -168,22 +171,14 @@ def export_seg(
     for v in views:
         if v not in VIEWS:
             raise ValueError(f"unknown view {v!r}; choose from {VIEWS}")
-    out = Path(out).resolve()
+    out = contained(out, Path(out).parent)  # a linked export folder would be written where it points
     _check_target(out, overwrite)
 
     report = ExportReport(out=out, fmt=fmt, classes=[], splits={s: SplitReport() for s in SPLITS})
-    rows = []
-    for s in list_episodes(episodes_dir):
-        if s.status == "corrupt":
-            report.warnings.append(f"{s.path.name}: unreadable, skipped ({s.error})")
-        elif s.frames == 0:
-            report.warnings.append(f"{s.path.name}: no complete frame, skipped")
-        else:
-            if s.status == "crashed":
-                report.warnings.append(f"{s.path.name}: crashed recording, its complete frames exported")
-            rows.append(s)
+    rows = _readable_episodes(Path(episodes_dir), report)
     if not rows:
-        raise ValueError(f"no readable episode in {episodes_dir}")
+        why = "; ".join(f"{s['episode']}: {s['reason']}" for s in report.skipped)
+        raise ValueError(f"no readable episode in {episodes_dir}" + (f" ({why})" if why else ""))
     by_name = {s.name: s for s in rows}
     if len(by_name) != len(rows):
         raise ValueError("two episode files share a name (a .mcap and a recovered copy?): export them apart")
@@ -235,6 +230,32 @@ def export_seg(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return report
+
+
+def _readable_episodes(episodes_dir: Path, report: ExportReport) -> list[EpisodeSummary]:
+    """The episodes to export. A damaged or foreign file is skipped and reported (in `report.skipped`
+    and one stderr line each), never a reason to abort the others: every chunk is decompressed and
+    CRC-checked first (a full read of the file, ~1 s per GB), so a flipped bit is found before any
+    image of that episode is written."""
+    rows = []
+    for s in list_episodes(episodes_dir):
+        reason = s.error if s.status == "corrupt" else ""
+        if not reason and s.frames:
+            try:
+                with EpisodeReader(s.path) as ep:
+                    reason = "; ".join(ep.verify_chunks())
+            except (McapError, ValueError, OSError) as e:
+                reason = str(e)
+        if reason:
+            report.skipped.append({"episode": s.name, "reason": f"unreadable: {reason}"})
+            print(f"export seg: skipped {s.path.name}: unreadable: {reason}", file=sys.stderr)
+        elif s.frames == 0:
+            report.warnings.append(f"{s.path.name}: no complete frame, skipped")
+        else:
+            if s.status == "crashed":
+                report.warnings.append(f"{s.path.name}: crashed recording, its complete frames exported")
+            rows.append(s)
+    return rows
 
 
 def _check_target(out: Path, overwrite: bool) -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from obeyed_core.export.masks import rle_decode, rle_uncompressed
+from obeyed_core.masks import rle_decode, rle_uncompressed
 
 OUT = Path(__file__).with_name("fixtures.json")
 

@@ -34,6 +34,7 @@ from obeyed_core.types import (
     View,
 )
 from obeyed_core.vlm import VlmClient, make_vlm
+from obeyed_core.vlm.oracle import ground_truth_hints
 from obeyed_core.vlm.prompts import match_crossview, parse_instruction, select_base
 from obeyed_core.vlm.rules import RULE_PARSER_LABEL, parse_instruction_rules
 
@@ -72,11 +73,6 @@ class _ViewState:
         self.selected.start(sel, track_ids, props)
         self.gate.reset(self.tracker, self.selected.selected_tracks)
         self.selection = sel
-
-
-def _hints_select(props: Proposals) -> dict:
-    """Ground truth for the sim oracle only (real backends never send hints): mark id -> label."""
-    return {"labels": {i + 1: lab for i, lab in enumerate(props.labels)}}
 
 
 class PerceptionGrounder:
@@ -248,7 +244,7 @@ class PerceptionGrounder:
 
     def _vlm_select(self, frame: CameraFrame, props: Proposals, names: list[str]) -> Selection:
         som = draw_marks(frame.rgb, props)
-        marks, raw = select_base(self.vlm, som, names, props.marks, hints=_hints_select(props))
+        marks, raw = select_base(self.vlm, som, names, props.marks, hints=ground_truth_hints(frame, props))
         self._count(raw)
         return Selection({n: list(marks.get(n, [])) for n in names}, source=self.vlm.label, raw=raw)
 
@@ -289,9 +285,8 @@ class PerceptionGrounder:
         if not refs:
             return Selection({n: [] for n in base_sel.marks}, source=self.vlm.label)
         som = draw_marks(wrist.rgb, wrist_props)
-        hints = _hints_select(wrist_props)
-        hints["aliases"] = {n: base_props.labels[ids[0] - 1] for n, ids in base_sel.marks.items()
-                            if ids and base_props.labels[ids[0] - 1]}
+        hints = ground_truth_hints(wrist, wrist_props, references=(
+            base, {n: base_props.mask_of(ids) for n, ids in base_sel.marks.items() if ids}))
         marks, raw = match_crossview(self.vlm, refs, som, wrist_props.marks, hints=hints)
         self._count(raw)
         return Selection({n: list(marks.get(n, [])) for n in base_sel.marks}, source=self.vlm.label, raw=raw)

@@ -40,12 +40,14 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
     world = common.world(args)
     scenarios = [sample_scenario(args.scenario, k=args.k, background=args.background, seed=args.seed + i)
                  for i in range(args.episodes)]
-    bar = tqdm(total=len(scenarios), desc=f"eval grounding {args.scenario}", file=sys.stderr, unit="ep")
+    bar = tqdm(total=len(scenarios), desc=f"eval grounding {args.scenario} ({args.segmenter})", file=sys.stderr,
+               unit="ep")
 
     def progress(ep) -> None:  # noqa: ANN001
         bar.update(1)
         med = float(sorted(ep.wrist_ious)[len(ep.wrist_ious) // 2]) if ep.wrist_ious else float("nan")
-        tqdm.write(f"seed {ep.seed}: target={ep.target} base_correct={ep.base_correct} rejected={ep.rejected} "
+        tqdm.write(f"seed {ep.seed}: target={ep.target} base_correct={ep.base_correct} "
+                   f"base_iou={ep.base_iou:.3f} rejected={ep.rejected} "
                    f"wrist_iou_median={med:.3f} over {len(ep.wrist_ious)} frames vlm_calls={ep.vlm_calls}")
 
     report = evaluate(world, scenarios, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
@@ -53,6 +55,7 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
     bar.close()
     summary = report.summary()
     summary["vlm"] = "sim oracle" if args.vlm == "oracle" else args.vlm
+    summary["crossview"] = args.crossview
     common.json_line(summary)
     return 0
 

@@ -1,7 +1,12 @@
-"""Grounding evaluated against the sim's ground truth, over whole expert rollouts (issue 3 §9).
+"""Grounding evaluated against the sim's ground truth, over whole expert rollouts.
 
 The expert drives the robot from ground truth, so the rollout is the same whatever the grounder picks;
 the grounder only watches. That isolates grounding quality from policy quality.
+
+Every figure judges a selection by the overlap of its MASK with the target's ground-truth pixels, never by
+a label, so any segmenter (sim, tabletop, yolo:PATH) is graded the same way: the base view is correct when
+the selected target mask has IoU >= `BASE_IOU_CORRECT` with the target, the wrist view is scored by that
+IoU on every frame where the target is visible.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Ob
 
 #: A target counts as visible in a view when it covers at least this fraction of the image.
 MIN_VISIBLE_FRACTION = 0.001
+#: The base selection of the target is correct at this IoU with its ground-truth mask.
+BASE_IOU_CORRECT = 0.5
 
 
 def gt_mask(frame: CameraFrame, name: str) -> np.ndarray:
@@ -49,11 +56,13 @@ class EpisodeGrounding:
     wrist_ious: list[float] = field(default_factory=list)
     vlm_calls: int = 0
     steps: int = 0
+    base_iou: float = 0.0  # IoU of the first base selection of the target with its ground truth (0 if rejected)
 
 
 @dataclass
 class GroundingReport:
     episodes: list[EpisodeGrounding]
+    segmenter: str = "sim"  # which segmenter made the proposals (the summary says it)
 
     def summary(self) -> dict:
         eps = self.episodes
@@ -61,7 +70,9 @@ class GroundingReport:
         ious = [x for e in eps for x in e.wrist_ious]
         return {
             "episodes": len(eps),
+            "segmenter": self.segmenter,
             "base_target_accuracy": float(np.mean([e.base_correct for e in with_target])) if with_target else None,
+            "base_target_iou_median": float(np.median([e.base_iou for e in with_target])) if with_target else None,
             "wrist_target_iou_median": float(np.median(ious)) if ious else None,
             "wrist_frames_iou_ge_0_8": float(np.mean([x >= 0.8 for x in ious])) if ious else None,
             "wrist_frames_evaluated": len(ious),
@@ -86,10 +97,10 @@ def evaluate_episode(world, scenario, grounder: PerceptionGrounder, *, max_steps
         state["g"] = g
         if state["ep"] is None:
             target = scenario.target
-            base_ok = target is not None and not g.rejected and iou(
-                target_mask(g.base, g.names), gt_mask(obs.base, target)) >= 0.5
-            state["ep"] = EpisodeGrounding(scenario.protocol, scenario.seed, target, base_ok, g.rejected,
-                                           g.rejected == (target is None))
+            base_iou = 0.0 if target is None or g.rejected else iou(
+                target_mask(g.base, g.names), gt_mask(obs.base, target))
+            state["ep"] = EpisodeGrounding(scenario.protocol, scenario.seed, target, base_iou >= BASE_IOU_CORRECT,
+                                           g.rejected, g.rejected == (target is None), base_iou=base_iou)
             min_px = MIN_VISIBLE_FRACTION * obs.wrist.height * obs.wrist.width
         ep: EpisodeGrounding = state["ep"]
         if scenario.target is not None and not ep.rejected:
@@ -119,4 +130,4 @@ def evaluate(world, scenarios, *, segmenter: str = "sim", vlm: str = "oracle", d
                 progress(ep)
     finally:
         grounder.close()
-    return GroundingReport(out)
+    return GroundingReport(out, segmenter=segmenter)

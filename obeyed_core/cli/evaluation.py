@@ -78,7 +78,9 @@ def _print_table(summary: dict[str, Any]) -> None:
         table.add_column(header, justify="right")
     for view, s in summary["views"].items():
         table.add_row(view, *(_cell(s.get(k)) for k, _ in _COLUMNS))
-    common.stderr_console().print(table)
+    from rich.console import Console
+
+    Console(stderr=True, width=max(140, common.stderr_console().width)).print(table)  # never cut a figure
 
 
 def _cell(v: object) -> str:

@@ -48,7 +48,8 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
         med = float(sorted(ep.wrist_ious)[len(ep.wrist_ious) // 2]) if ep.wrist_ious else float("nan")
         tqdm.write(f"seed {ep.seed}: target={ep.target} base_correct={ep.base_correct} "
                    f"base_iou={ep.base_iou:.3f} rejected={ep.rejected} "
-                   f"wrist_iou_median={med:.3f} over {len(ep.wrist_ious)} frames vlm_calls={ep.vlm_calls}")
+                   f"wrist_iou_median={med:.3f} over {len(ep.wrist_ious)} frames vlm_calls={ep.vlm_calls}",
+                   file=sys.stderr)
 
     report = evaluate(world, scenarios, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
                       config=common.grounder_config(args), max_steps=args.max_steps, progress=progress)

@@ -37,5 +37,9 @@ def test_tabletop_gets_a_believable_figure(sim_world, monkeypatch, capsys) -> No
     res = _run(sim_world, monkeypatch, capsys, "tabletop")
     base = res["views"]["base"]
     assert base["frames"] == 2 and base["ms_per_frame_median"] > 0
-    assert 0.0 < base["ap50"] <= 1.0 and 0.0 <= base["ap"] < 1.0  # finds objects; not pixel-exact
+    # Objects standing apart on the table, seen with exact sim depth: tabletop finds them (at the first
+    # steps its base-view masks can be as good as the ground truth).
+    assert 0.0 < base["ap50"] <= 1.0 and 0.0 < base["ap"] <= base["ap50"]
     assert base["recall_objects_iou50"] > 0.5
+    wrist = res["views"]["wrist"]
+    assert wrist["frames"] == 2 and wrist["ap"] is not None and 0.0 <= wrist["ap"] <= 1.0

@@ -15,6 +15,7 @@ GROUPS: dict[str, str] = {
     "sim": "the SAPIEN UR10e tabletop world",
     "bench": "benchmarks that print a table of medians",
     "episodes": "recorded MCAP episodes",
+    "dataset": "your own robot data: LeRobot datasets and other tools' MCAP recordings",
     "export": "training data from recorded episodes",
     "train": "fine-tuning",
     "eval": "evaluations against the sim's ground truth",

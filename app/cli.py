@@ -16,7 +16,8 @@ def cmd_studio(args: argparse.Namespace) -> int:
     from app.studio import run_studio
 
     run_studio(host=args.host, port=args.port, api_port=args.api_port, vlm=args.vlm, policy=args.policy,
-               episodes_dir=Path(args.episodes), size=common.parse_size(args.size), block=True)
+               episodes_dir=Path(args.episodes), size=common.parse_size(args.size), block=True,
+               dataset=Path(args.dataset) if args.dataset else None)
     return 0
 
 
@@ -50,6 +51,8 @@ def register(commands: Commands) -> None:
     p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
     p.add_argument("--policy", default="expert", help="expert | grounded-geometric | openpi:HOST:PORT")
     p.add_argument("--episodes", default="episodes", help="where every episode is recorded (MCAP)")
+    p.add_argument("--dataset", default=None,
+                   help="a LeRobot dataset folder (v2.1 / v3.0) or .mcap recording listed in the Rollouts tab")
     p.add_argument("--size", default="360x270",
                    help="sim camera resolution WxH (360x270 keeps the live view at 10 Hz on 2 CPU cores)")
 

@@ -25,6 +25,7 @@ from obeyed_core.sim.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
 
 NO_EPISODE = "(no episodes yet)"
+DATASET_PREFIX = "dataset #"  # dropdown entries of the opened dataset's episodes: "dataset #<index>: <task> ..."
 FRAME_LAYERS = ("rgb", "grounded", "proposals", "grounding", "joint_states", "action", "instruction")
 PLAYBACK_HZ = 10.0  # the recording's control rate
 SERIES_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#17becf")
@@ -43,6 +44,12 @@ def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: Vi
 def episode_markdown(path: Path, ep: EpisodeReader) -> str:
     """The metadata panel: scenario, seed, policy, VLM, outcome, frames."""
     m, o = ep.meta, ep.outcome or {}
+    if m.get("policy") == "dataset":  # an episode of a dataset or another tool's recording
+        return "\n".join([f"**Dataset:** `{m.get('source', path)}` ({m.get('format', '?')})  ",
+                          f"**Episode:** {m.get('name', '?')}  ", f"**Task:** {m.get('instruction') or '-'}  ",
+                          f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
+                          f"**Mapping:** base `{(m.get('mapping') or {}).get('base')}`, wrist "
+                          f"`{(m.get('mapping') or {}).get('wrist')}`"])
     sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
     outcome = ("success" if o.get("success") else "failure") if o else "unfinished (crashed recording?)"
     lines = [
@@ -61,16 +68,18 @@ def episode_markdown(path: Path, ep: EpisodeReader) -> str:
 @dataclass
 class OpenEpisode:
     path: Path
-    reader: EpisodeReader
+    reader: EpisodeReader  # or an obeyed_core.datasets episode source, which answers the same calls
     open_s: float  # wall time to open: index + series + first frame (NaN while opening)
 
 
 class RolloutBrowser:
     """The "Rollouts" tab (see the module docstring)."""
 
-    def __init__(self, server: viser.ViserServer, episodes_dir: Path, tabs: viser.GuiTabGroupHandle) -> None:
+    def __init__(self, server: viser.ViserServer, episodes_dir: Path, tabs: viser.GuiTabGroupHandle,
+                 dataset: Path | None = None) -> None:
         self.server = server
         self.episodes_dir = Path(episodes_dir)
+        self.dataset: Any = None  # a LeRobot dataset or MCAP recording whose episodes are listed too
         self.current: OpenEpisode | None = None
         self._lock = threading.RLock()
         self._playing = threading.Event()
@@ -90,6 +99,27 @@ class RolloutBrowser:
             self.images: dict[View, viser.GuiImageHandle] = {
                 v: gui.add_image(blank, label=f"{v} (recorded)", format="jpeg", jpeg_quality=85) for v in VIEWS}
             self._plot_folder = gui.add_folder("Joint states and actions")
+            with gui.add_folder("Your own data (LeRobot dataset / MCAP)", expand_by_default=dataset is not None):
+                self.dataset_path = gui.add_text("Dataset path", initial_value=str(dataset or ""))
+                open_ds = gui.add_button("Open dataset", icon=viser.Icon.FOLDER_OPEN)
+                self.flag = gui.add_dropdown("Episode flag", ("", "good", "bad", "review"), initial_value="")
+                self.note = gui.add_text("Episode note", initial_value="")
+                save_flag = gui.add_button("Save flag and note (beside the data)")
+
+        @open_ds.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            try:
+                self.open_dataset(Path(self.dataset_path.value))
+            except Exception as ex:
+                self.meta_md.content = f"**Cannot open dataset** `{self.dataset_path.value}`: {ex}"
+
+        @save_flag.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            index = self._dataset_index(self.episode_dd.value)
+            if self.dataset is None or index is None:
+                self.meta_md.content = "*Flags and notes are for dataset episodes: pick one first.*"
+                return
+            self.dataset.sidecar.set_episode(index, flag=self.flag.value, note=self.note.value)
 
         @refresh.on_click
         def _(_e: viser.GuiEvent) -> None:
@@ -99,7 +129,13 @@ class RolloutBrowser:
         def _(e: viser.GuiEvent) -> None:
             if self.episode_dd.value != NO_EPISODE:
                 try:
-                    self.open(self.episodes_dir / self.episode_dd.value)
+                    index = self._dataset_index(self.episode_dd.value)
+                    if index is not None:
+                        self.open(Path(self.dataset.name), source=self.dataset.episode(index))
+                        e = self.dataset.sidecar.episode(index)
+                        self.flag.value, self.note.value = e["flag"], e["note"]
+                    else:
+                        self.open(self.episodes_dir / self.episode_dd.value)
                 except Exception as ex:
                     self.meta_md.content = f"**Cannot open** `{self.episode_dd.value}`: {type(ex).__name__}: {ex}"
 
@@ -124,7 +160,22 @@ class RolloutBrowser:
 
         self._thread = threading.Thread(target=self._play_loop, name="obeyed-rollout-play", daemon=True)
         self._thread.start()
+        if dataset is not None:
+            self.open_dataset(Path(dataset))  # an unreadable dataset fails the studio's start with its reason
         self.refresh()
+
+    # ------------------------------------------------------------------------------------------ datasets
+    def open_dataset(self, path: Path) -> list[str]:
+        """List the episodes of a LeRobot dataset folder or an .mcap recording beside the recorded ones."""
+        from obeyed_core.datasets.catalog import open_dataset
+
+        self.dataset = open_dataset(path)
+        return self.refresh()
+
+    def _dataset_index(self, name: str) -> int | None:
+        if self.dataset is None or not name.startswith(DATASET_PREFIX):
+            return None
+        return int(name[len(DATASET_PREFIX):].split(":", 1)[0])
 
     # ------------------------------------------------------------------------------------------ catalog
     def refresh(self) -> list[str]:
@@ -133,6 +184,8 @@ class RolloutBrowser:
         if self.episodes_dir.is_dir():
             rows = [e for e in list_episodes(self.episodes_dir) if e.status != "corrupt"]
             names = [e.path.name for e in sorted(rows, key=lambda e: e.path.stat().st_mtime, reverse=True)]
+        if self.dataset is not None:
+            names += [f"{DATASET_PREFIX}{r.index}: {r.task[:60]} ({r.frames} frames)" for r in self.dataset.episodes()]
         keep = self.episode_dd.value
         self.episode_dd.options = names or [NO_EPISODE]
         if keep in names:
@@ -140,11 +193,11 @@ class RolloutBrowser:
         return names
 
     # ------------------------------------------------------------------------------------------ opening
-    def open(self, path: Path) -> OpenEpisode:
-        """Open one episode: index, plots, metadata, frame 0."""
+    def open(self, path: Path, *, source: Any = None) -> OpenEpisode:
+        """Open one episode (a recorded file, or a dataset episode `source`): index, plots, metadata, frame 0."""
         t0 = time.perf_counter()
         self._playing.clear()
-        reader = EpisodeReader(path)
+        reader = EpisodeReader(path) if source is None else source
         with self._lock:
             if self.current is not None:
                 self.current.reader.close()
@@ -166,9 +219,11 @@ class RolloutBrowser:
             p.remove()
         self._plots = []
         names = [*(n.replace("_joint", "") for n in JOINT_NAMES), "gripper"]
+        titles = ("joint states (rad; gripper 0/1)", "actions: joint targets (rad; gripper 0/1)")
+        if reader.meta.get("policy") == "dataset":  # the dataset's own names and units
+            names, titles = list(getattr(reader, "joint_names", [])) or names, ("state", "action")
         with self._plot_folder:
-            for title, (t, vals) in (("joint states (rad; gripper 0/1)", reader.joint_series()),
-                                     ("actions: joint targets (rad; gripper 0/1)", reader.action_series())):
+            for title, (t, vals) in ((titles[0], reader.joint_series()), (titles[1], reader.action_series())):
                 if len(t) < 2 or vals.ndim != 2 or vals.shape[1] == 0:
                     continue
                 cols = vals.shape[1]

@@ -106,7 +106,7 @@ class _LateState:
 def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | None = None, vlm: str = "oracle",
                policy: str = "expert", episodes_dir: Path = Path("episodes"), size: tuple[int, int] = (360, 270),
                block: bool = True, scenario: ScenarioChoice | None = None,
-               max_steps: int | None = None) -> Studio:
+               max_steps: int | None = None, dataset: Path | None = None) -> Studio:
     """Start the studio and print its URLs; with `block` wait for Ctrl-C (then stop), else return it running.
 
     Args:
@@ -117,9 +117,14 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
         size: camera resolution (width, height) of both sim cameras; also what is recorded.
         scenario: the scenario loaded at start (default distractors, k=4, seed 0).
         max_steps: cut episodes after this many 0.1 s steps (default: the session's 600).
+        dataset: a LeRobot dataset folder or .mcap recording whose episodes the Rollouts tab lists too.
     """
     episodes_dir = Path(episodes_dir)
     episodes_dir.mkdir(parents=True, exist_ok=True)
+    if dataset is not None:  # a dataset that does not open stops the start with one clear line
+        from obeyed_core.datasets.catalog import open_dataset
+
+        open_dataset(dataset)
     api_port = port + 1 if api_port is None else api_port
     world = SimWorld(WorldConfig(width=int(size[0]), height=int(size[1])))
     grounder = PerceptionGrounder(segmenter="sim", vlm=vlm, depth="sim")
@@ -138,7 +143,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     scene = Scene3D(server, urdf)
     tabs = server.gui.add_tab_group()
     live = LiveView(server, session, scene, tabs)
-    rollouts = RolloutBrowser(server, episodes_dir, tabs)
+    rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset)
     session.on_episode_end.append(lambda _p, _o: rollouts.refresh())
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
     with tabs.add_tab("Masks", viser.Icon.BRUSH):

@@ -107,7 +107,7 @@ def cmd_ground(args: argparse.Namespace) -> int:
     rep = ground_dataset(Path(args.path), Path(args.out), segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
                          crossview=args.crossview, config=cfg, workers=args.workers, ray_address=args.ray,
                          fmt=args.format, views=args.views, sidecar=args.sidecar, overwrite=args.overwrite,
-                         video_codec=args.video_codec, progress=not args.no_progress)
+                         video_codec=args.video_codec, progress=not args.no_progress, instruction=args.instruction)
     common.json_line(rep.to_json())
     return 0
 
@@ -140,6 +140,7 @@ def register(commands: Commands) -> None:
     p.add_argument("--note", default=None)
     p = base("ground", cmd_ground, "ground every frame and write a new LeRobot dataset of grounded views")
     p.add_argument("--out", required=True, help="the new dataset folder (work files go to <out>.work)")
+    p.add_argument("--instruction", default=None, help="the task of episodes that record none (MCAP recordings)")
     p.add_argument("--segmenter", required=True, help="yolo:PATH | tabletop (needs metric depth)")
     p.add_argument("--vlm", required=True, help="openai:URL[#model] | hf:PATH")
     p.add_argument("--depth", default=None, help="depth-anything:PATH, or omit to use the dataset's depth")

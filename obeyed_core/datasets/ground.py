@@ -64,11 +64,13 @@ def _camera(src: EpisodeSource, fr: Any, view: View, calibrated: bool) -> Camera
     return CameraFrame(rgb=rv.rgb, K=K, T_world_cam=T, depth=rv.depth, stamp=fr.stamp)
 
 
-def import_episode(src: EpisodeSource, target: Path, *, calibrated: bool) -> Path:
-    """Write one dataset episode as a recorded episode at `target` (finished file, or nothing)."""
-    task = str(src.meta.get("instruction") or "")
+def import_episode(src: EpisodeSource, target: Path, *, calibrated: bool, instruction: str | None = None) -> Path:
+    """Write one dataset episode as a recorded episode at `target` (finished file, or nothing).
+
+    `instruction` is the task of an episode that has none (another tool's recording)."""
+    task = str(src.meta.get("instruction") or instruction or "")
     if not task:
-        raise DatasetError(f"{src.meta.get('name')}: no task / instruction; grounding needs one")
+        raise DatasetError(f"{src.meta.get('name')}: no task / instruction recorded; give one with --instruction")
     meta = {"scenario": "dataset", "instruction": task, "policy": "dataset", IMPORT_KEY: str(src.meta.get("source")),
             "episode_index": src.meta.get("episode_index", 0), "dataset_format": src.meta.get("format"),
             "calibration": "file" if calibrated else "nominal", "mapping": src.meta.get("mapping")}
@@ -130,9 +132,10 @@ def ground_dataset(
     path: str | Path, out: str | Path, *, segmenter: str = "yolo", vlm: str = "oracle", depth: str | None = None,
     crossview: CrossView = "auto", config: GrounderConfig | None = None, workers: int | None = None,
     ray_address: str | None = None, fmt: str = "same", views: str = "grounded", sidecar: str | Path | None = None,
-    overwrite: bool = False, video_codec: str = "auto", progress: bool = True,
+    overwrite: bool = False, video_codec: str = "auto", progress: bool = True, instruction: str | None = None,
 ) -> GroundDatasetReport:
-    """Import, ground and write (see the module docstring). `depth` None: the dataset's depth when mapped."""
+    """Import, ground and write (see the module docstring). `depth` None: the dataset's depth when mapped;
+    `instruction`: the task of episodes that record none (an MCAP from another tool)."""
     from obeyed_core.batch import ground_episodes
     from obeyed_core.datasets.writer import check_output, write_grounded_dataset
 
@@ -170,7 +173,7 @@ def ground_dataset(
             else:
                 target.unlink(missing_ok=True)
                 with ds.episode(r.index) as src:
-                    import_episode(src, target, calibrated=calibrated)
+                    import_episode(src, target, calibrated=calibrated, instruction=instruction)
                 done += 1
             bar.update(1)
     rep = ground_episodes(imp, grounded, segmenter=segmenter, vlm=vlm, depth=depth, config=cfg, workers=workers,

@@ -21,6 +21,7 @@ from fastapi import FastAPI, Request
 
 from obeyed_core.datasets import DatasetError, LeRobotFolder
 from obeyed_core.datasets.ground import ground_dataset, work_dir
+from obeyed_core.export.seg import export_seg
 from obeyed_core.pipeline import GrounderConfig
 from obeyed_core.record import EpisodeReader
 
@@ -158,8 +159,29 @@ def test_resume_both_views_and_refusals(make_dataset, tmp_path: Path, vlm_url: s
     assert rep["video_keys"] == [CAMERAS[0], f"{CAMERAS[0]}_grounded", CAMERAS[1], f"{CAMERAS[1]}_grounded"]
     dst = LeRobotFolder(out)
     assert dst.cameras == rep["video_keys"] and dst.fps == FPS
+    # the grounded episodes are ordinary recordings: `export seg` (and the mask page) take them as they are
+    seg = export_seg(work_dir(out) / "grounded", tmp_path / "seg", progress=False)
+    assert sum(s["images"] for s in seg.to_json()["splits"].values()) == 2 * sum(n for n, _ in EPISODES)
     with pytest.raises(DatasetError, match="must lie outside the input"):
         _ground(root, root / "inside", vlm_url, tiny_da, yolo_pt)
     with pytest.raises(DatasetError, match="geometric cross-view needs intrinsics and extrinsics"):
         _ground(root, tmp_path / "g2", vlm_url, tiny_da, yolo_pt, crossview="geometric")
     assert not (tmp_path / "g2").exists() and not (tmp_path / "g2.tmp").exists()
+
+
+def test_foxglove_mcap_grounds(tmp_path: Path, vlm_url: str, tiny_da: Path, yolo_pt: Path) -> None:
+    from test_mcap_source import N, write_foxglove
+
+    rec = write_foxglove(tmp_path / "rec.mcap")
+    before = hashlib.sha256(rec.read_bytes()).hexdigest()
+    with pytest.raises(DatasetError, match="no task / instruction recorded; give one with --instruction"):
+        _ground(rec, tmp_path / "out", vlm_url, tiny_da, yolo_pt)
+    rep = _ground(rec, tmp_path / "out", vlm_url, tiny_da, yolo_pt, instruction=TASK_A)
+    assert rep["format"] == "mcap episodes" and rep["episodes"] == 1 and rep["frames"] == N
+    (path,) = (work_dir(tmp_path / "out") / "grounded").glob("*.mcap")
+    with EpisodeReader(path) as g:
+        assert len(g) == N
+        fr = g.frame(N - 1, include=("grounded", "rgb", "calibration"))
+        assert fr.base.grounded is not None and fr.wrist.grounded is not None
+        assert fr.base.K[0, 0] == 50.0  # the recording's own calibration
+    assert hashlib.sha256(rec.read_bytes()).hexdigest() == before  # the recording is untouched

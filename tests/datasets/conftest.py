@@ -26,7 +26,7 @@ CAMERA_GREY = {"observation.images.front": 90, "observation.images.wrist": 170}
 
 def frame_image(camera: str, e: int, i: int) -> np.ndarray:
     img = np.full((H, W, 3), CAMERA_GREY[camera], np.uint8)
-    img[:, : W // 2] = (20 + 9 * i, 40 * e + 20, 60)
+    img[:, : W // 2] = ((20 + 9 * i) % 256, (40 * e + 20) % 256, 60)
     return img
 
 

@@ -11,6 +11,10 @@ Three steps, in two virtualenvs (lerobot is not a dependency of this project):
   HF_HUB_OFFLINE=1 /tmp/lerobot-venv/bin/python scripts/lerobot_roundtrip.py check WORK
 
 The lerobot venv: `python3 -m venv /tmp/lerobot-venv && /tmp/lerobot-venv/bin/pip install lerobot==0.3.3`.
+The same three steps with a last argument `v3.0` and lerobot 0.4.2 (which writes and reads v3.0 only) check
+the v3.0 reader and writer: lerobot 0.4.2 writes, the grounded copy is v3.0, lerobot 0.4.2 loads it. A
+0.4.2 venv that reuses the 0.3.3 one's packages: `python3 -m venv /tmp/lerobot04`, a .pth file in its
+site-packages naming /tmp/lerobot-venv's site-packages, `pip install --no-deps lerobot==0.4.2 accelerate`.
 Step 2 grounds with real backends but no trained weights: a random-init YOLO11n-seg (it proposes nothing,
 so every frame is rejected and the grounded views are blank), a tiny random Depth Anything and a local
 OpenAI-compatible stub server; it checks the data plumbing, not grounding quality.
@@ -26,7 +30,8 @@ import numpy as np
 
 H, W, FPS = 96, 128, 10
 EPISODES = [(12, "pick up the red cube and place it in the grey bin"), (8, "put the blue box in the grey bin")]
-SRC, OUT = "src_v21", "grounded_v21"
+V3 = len(sys.argv) > 3 and sys.argv[3] == "v3.0"
+SRC, OUT = ("src_v30", "grounded_v30") if V3 else ("src_v21", "grounded_v21")
 
 
 def image(cam: int, e: int, i: int) -> np.ndarray:
@@ -50,9 +55,15 @@ def make(work: Path) -> None:
     for e, (n, task) in enumerate(EPISODES):
         for i in range(n):
             q = np.array([0.1 * i + e + 0.01 * d for d in range(6)] + [float(i > n // 2)], np.float32)
-            ds.add_frame({"observation.state": q, "action": q + 0.5, "observation.images.exterior": image(0, e, i),
-                          "observation.images.wrist": image(1, e, i)}, task=task)
+            frame = {"observation.state": q, "action": q + 0.5, "observation.images.exterior": image(0, e, i),
+                     "observation.images.wrist": image(1, e, i)}
+            if V3:  # lerobot 0.4: the task is a key of the frame
+                ds.add_frame({**frame, "task": task})
+            else:
+                ds.add_frame(frame, task=task)
         ds.save_episode()
+    if V3:
+        ds.finalize()  # lerobot 0.4 closes its open parquet writers here
     print(f"lerobot wrote {work / SRC}: {ds.meta.total_episodes} episodes, {ds.meta.total_frames} frames")
 
 
@@ -108,7 +119,7 @@ def ground(work: Path) -> None:
     url = f"http://127.0.0.1:{sock.getsockname()[1]}/v1#stub"
     rep = ground_dataset(work / SRC, work / OUT, segmenter=f"yolo:{work / 'rand.pt'}", vlm=f"openai:{url}",
                          depth=f"depth-anything:{work / 'da_tiny'}", config=GrounderConfig(language="rules"),
-                         workers=0, fmt="v2.1", views="both", overwrite=True, progress=False)
+                         workers=0, fmt="same", views="both", overwrite=True, progress=False)
     print("grounded:", json.dumps(rep.to_json()))
     ref = {}
     for info in src.episodes:

@@ -44,6 +44,8 @@ KEY_PACKAGES = ("obeyed-studio", "numpy", "sapien", "opencv-python-headless", "o
 PRE_GRASP_PHASES = ("", "idle", "start", "approach", "descend")
 #: A selection overlapping the ground-truth target less than this is a wrong grounding.
 GROUNDING_IOU = 0.5
+#: results.json is rewritten at most this often during a run (and always at its end, even when interrupted).
+RESULTS_EVERY_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -446,20 +448,26 @@ def run_paper(cfg: PaperConfig, *, world: Any = None, progress: bool = True,
     backend = "ray" if cfg.ray_address else ("processes" if cfg.workers > 0 and len(todo) > 1 else "inline")
     failed: list[tuple[str, str]] = []
     ran = 0
-    with tqdm(total=len(todo), unit="ep", desc="eval paper", file=sys.stderr, disable=not progress) as bar:
-        if todo:
-            runs = (_run_ray(todo, cfg) if backend == "ray" else _run_processes(todo, cfg)
-                    if backend == "processes" else _run_inline(todo, cfg, world))
-            for job, res in runs:
-                bar.update(1)
-                if isinstance(res, str):
-                    failed.append((f"{job.cell.slug}/{job.episode:03d}", res))
-                    continue
-                ran += 1
-                if on_result is not None:
-                    on_result(res)
-                bar.set_postfix_str(f"{job.cell.slug[:40]} {'ok' if res['success'] else 'FAIL'}")
-    results = write_results(cfg, failed=failed, remaining=len(rest))
+    last_write = time.monotonic()
+    try:
+        with tqdm(total=len(todo), unit="ep", desc="eval paper", file=sys.stderr, disable=not progress) as bar:
+            if todo:
+                runs = (_run_ray(todo, cfg) if backend == "ray" else _run_processes(todo, cfg)
+                        if backend == "processes" else _run_inline(todo, cfg, world))
+                for job, res in runs:
+                    bar.update(1)
+                    if isinstance(res, str):
+                        failed.append((f"{job.cell.slug}/{job.episode:03d}", res))
+                        continue
+                    ran += 1
+                    if on_result is not None:
+                        on_result(res)
+                    bar.set_postfix_str(f"{job.cell.slug[:40]} {'ok' if res['success'] else 'FAIL'}")
+                    if time.monotonic() - last_write > RESULTS_EVERY_S:  # a killed run still leaves a report
+                        write_results(cfg, failed=failed, remaining=len(todo) - ran - len(failed) + len(rest))
+                        last_write = time.monotonic()
+    finally:  # interrupted too: results.json lists every episode finished so far
+        results = write_results(cfg, failed=failed, remaining=len(todo) - ran - len(failed) + len(rest))
     return PaperRun(ran, len(done), len(rest), failed, results, backend)
 
 

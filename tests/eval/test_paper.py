@@ -208,3 +208,35 @@ def test_tiny_run_resumes_records_and_reports(sim_world, tmp_path: Path) -> None
     for name in ("distractors", "absent_heatmap", "ablation", "runtime"):
         _valid_png(paths[name])
     assert "Failures" in paths["markdown"].read_text() and paths["html"].stat().st_size > 1000
+
+
+# --- the studio's Evaluation tab (library side + the viser tab) -------------------------------------------
+def test_evaluation_tab_lists_shows_and_opens_a_failed_episode(tmp_path: Path) -> None:
+    import socket
+
+    import viser
+
+    from app.evaluation import NO_REPORT, EvaluationTab
+
+    run = tmp_path / "run-a"
+    run.mkdir()
+    (run / "results.json").write_text(json.dumps(_synthetic_doc()))
+    report.render_report(run)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    srv = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    opened: list[tuple[Path, int]] = []
+    try:
+        tab = EvaluationTab(srv, tmp_path, srv.gui.add_tab_group(), open_episode=lambda p, f: opened.append((p, f)))
+        assert tab.refresh() == ["run-a"]
+        rep = tab.show(run)
+        assert rep is not None and "sim oracle" in tab.header_md.content
+        assert "| grounded-geometric / sim |" in tab.tables_md.content and len(tab._images) == 4
+        assert tab.failure_dd.value.endswith("#2 (seed 2)") and not tab.open_btn.disabled
+        assert tab.open_selected() == (run / "recordings" / rep["failures"][0]["cell_id"] / "002.mcap", 7)
+        assert opened == [(run / "recordings" / rep["failures"][0]["cell_id"] / "002.mcap", 7)]
+        empty = EvaluationTab(srv, tmp_path / "nothing", srv.gui.add_tab_group())
+        assert empty.report_dd.value == NO_REPORT and empty.open_selected() is None
+    finally:
+        srv.stop()

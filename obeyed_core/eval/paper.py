@@ -156,6 +156,7 @@ class _Watch:
             "stages_ms": {s: float(np.mean(v)) for s, v in self.stages.items()},
             "cycle_ms_median": float(np.median(act_ms)) if act_ms else None,
             "grounding_ms_median": float(np.median(self.grounding_ms)) if self.grounding_ms else None,
+            "grounding_s_total": float(np.sum(self.grounding_ms)) / 1e3,
             "policy_ms_median": float(np.median(cyc)) if cyc else None,
             "vlm_calls": self.vlm_calls, "vlm_ms_total": self.vlm_ms,
             "vlm_ms_per_call": self.vlm_ms / self.vlm_calls if self.vlm_calls else 0.0,

@@ -173,6 +173,10 @@ def runtime_table(pol: list[dict]) -> list[dict]:
         if not full:
             continue
         rt = [e["runtime"] for e in full]
+        # The expert runs the same planner on ground truth: the same rollouts with no perception at all.
+        pairs = {(e["cell"]["scenario_key"], e["seed"]) for e in full}
+        expert = [e["runtime"]["rollout_s"] for e in pol if e["cell"]["policy"] == "expert"
+                  and (e["cell"]["scenario_key"], e["seed"]) in pairs]
         stages = {name: _mean([sum(r["stages_ms"].get(s, 0.0) for s in ss) for r in rt])
                   for name, ss in RUNTIME_STAGES.items()}
         rows.append({
@@ -184,6 +188,8 @@ def runtime_table(pol: list[dict]) -> list[dict]:
             "cycle_ms": _mean([r["cycle_ms_median"] for r in rt]),
             "rollout_s": _mean([r["rollout_s"] for r in rt]), "steps": _mean([r["cycles"] for r in rt]),
             "raw_rollout_s": _mean([e["runtime"]["rollout_s"] for e in raw]) if raw else None,
+            "grounding_s_per_rollout": _mean([r.get("grounding_s_total") for r in rt]),
+            "expert_rollout_s": _mean(expert), "expert_episodes": len(expert),
             "raw_episodes": len(raw), "raw_successes": sum(bool(e["success"]) for e in raw),
             "raw_abstained": sum(bool(e["abstained"]) for e in raw)})
     return rows
@@ -318,6 +324,10 @@ def _ms(v: float | None) -> str:
     return "-" if v is None else f"{v:.1f} ms"
 
 
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f} s"
+
+
 def _who(row: dict) -> str:
     return f"{row['policy']} / {row['segmenter']}"
 
@@ -382,11 +392,14 @@ def _runtime_section(t: dict) -> dict:
         rows.append([f"{r['policy']} ({r['vlm_label']}, {r['vlm_calls_per_episode'] or 0:.1f} calls/episode)",
                      _ms(st["segmentation"]), _ms(r["vlm_ms_per_call"] or 0.0), _ms(st["geometric"]),
                      _ms(st["cross-view matching"]), _ms(st["tracking + gate"]), _ms(r["policy_ms"]),
-                     _ms(r["cycle_ms"]), f"{r['rollout_s']:.2f} s ({r['steps']:.0f} steps) vs {raw}"])
+                     _ms(r["cycle_ms"]), f"{r['rollout_s']:.2f} s ({r['steps']:.0f} steps) vs {raw}",
+                     _s(r.get("grounding_s_per_rollout")),
+                     f"{_s(r['expert_rollout_s'])} ({r['expert_episodes']} ep)" if r["expert_episodes"] else "-"])
     return {"title": "Runtime", "source": f"{PAPER['runtime']['source']}; {PAPER['rollout']['source']}",
             "plot": "plots/runtime.png", "note": RUNTIME_NOTE,
             "header": ["", "segmentation", "grounding / VLM call", "geometric (depth + colorize)", "cross-view",
-                       "tracking + gate", "policy", "cycle", "rollout (grounded vs no grounding)"], "rows": rows}
+                       "tracking + gate", "policy", "cycle", "rollout (grounded vs no grounding)",
+                       "grounding time per rollout", "expert rollout, same scenes"], "rows": rows}
 
 
 RUNTIME_NOTE = ("Ours: mean ms per control cycle over grounded-policy episodes in mode full, parallel depth. "
@@ -394,7 +407,9 @@ RUNTIME_NOTE = ("Ours: mean ms per control cycle over grounded-policy episodes i
                 "drawing and parsing only; a real endpoint's latency shows here with --vlm openai:…. Cycle = "
                 "grounding + policy (sim rendering and physics excluded); rollout = wall time of the episode, "
                 "rendering and physics included. The no-grounding rollout is the same policy in mode none: a "
-                "policy that needs grounded views to act (grounded-geometric) abstains there at once.")
+                "policy that needs grounded views to act (grounded-geometric) abstains there at once; the "
+                "expert column is the same planner on ground truth over the same scenes and seeds, i.e. the "
+                "rollout with no perception at all.")
 
 
 def _pad(row: list, header: list) -> list:

@@ -104,9 +104,11 @@ def _synthetic_doc() -> dict:
     g = "grounded-geometric"
     k7 = Cell("policy", ScenarioSpec("distractors", k=7), g, "sim", "full", "oracle")
     ab = Cell("policy", ScenarioSpec("absent", absent_object=SEEN_NAMES[0]), g, "sim", "full", "oracle")
+    ex = Cell("policy", ScenarioSpec("distractors", k=7), "expert", "sim", "full", "oracle")
     eps = [_episode(k7, i, i != 2) for i in range(4)] + [_episode(ab, i, True) for i in range(2)]
+    eps.append({**_episode(ex, 1, True), "runtime": {**_episode(ex, 1, True)["runtime"], "rollout_s": 2.0}})
     return {"schema": paper.SCHEMA, "created": "now", "episodes": eps, "vlm_label": "sim oracle",
-            "planned_episodes": 6, "versions": {"numpy": "x"}, "machine": {"cpu_count": 2, "platform": "p"},
+            "planned_episodes": 7, "versions": {"numpy": "x"}, "machine": {"cpu_count": 2, "platform": "p"},
             "config": {"policies": [g], "segmenters": ["sim"], "size": "360x270", "episodes": 4, "base_seed": 0,
                        "max_steps": 300}}
 
@@ -122,7 +124,9 @@ def test_tables_count_successes_with_wilson_intervals_and_list_failures() -> Non
     (fail,) = t["failures"]
     assert fail["episode"] == 2 and fail["frame"] == 7 and fail["recording"].endswith("002.mcap")
     assert fail["url"] == f"{report.STUDIO_URL}/?episode={fail['recording']}&frame=7"
-    assert t["runtime"][0]["stages_ms"]["geometric"] == 2.0 and t["runtime"][0]["vlm_ms_per_call"] == 0.5
+    rt = t["runtime"][0]
+    assert rt["policy"] == "grounded-geometric" and rt["stages_ms"]["geometric"] == 2.0 and rt["vlm_ms_per_call"] == 0.5
+    assert (rt["expert_rollout_s"], rt["expert_episodes"], rt["rollout_s"]) == (2.0, 1, 3.0)  # paired by scene
     hm = t["heatmap"]["grounded-geometric / sim"][SEEN_NAMES[0]]
     assert sum(n for _, n in hm.values()) == 2 and sum(p for p, _ in hm.values()) == 0
 
@@ -149,7 +153,7 @@ def test_report_renders_from_results_json_alone(tmp_path: Path) -> None:
     assert "<img src='plots/distractors.png'" in page and "frame 7" in page
     assert "93.8 %" in md and "sim oracle" in md
     reports = report.list_reports(tmp_path)
-    assert [r["episodes"] for r in reports] == [6] and reports[0]["html"]
+    assert [r["episodes"] for r in reports] == [7] and reports[0]["html"]
     loaded = report.load_report(tmp_path)
     assert loaded["failures"][0]["recording_path"] == tmp_path / loaded["failures"][0]["recording"]
 

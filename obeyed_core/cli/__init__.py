@@ -20,7 +20,9 @@ from obeyed_core.cli.common import CliError
 from obeyed_core.cli.registry import Commands
 
 #: The library's own command modules, in the order `obeyed --help` lists them.
-MODULES = ("doctor", "sim", "grounding", "evaluation", "episodes", "data", "datasets")
+MODULES = (
+    "doctor", "sim", "grounding", "evaluation", "paper", "episodes", "data", "datasets",
+)
 PLUGIN_GROUP = "obeyed.commands"
 
 

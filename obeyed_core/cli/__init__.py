@@ -20,7 +20,7 @@ from obeyed_core.cli.common import CliError
 from obeyed_core.cli.registry import Commands
 
 #: The library's own command modules, in the order `obeyed --help` lists them.
-MODULES = ("doctor", "sim", "grounding", "episodes", "data")
+MODULES = ("doctor", "sim", "grounding", "episodes", "data", "vlm")
 PLUGIN_GROUP = "obeyed.commands"
 
 

@@ -1,7 +1,7 @@
 """Turn whatever a VLM wrote into mark ids per object name, or a list of names, without ever raising.
 
 VLMs wrap answers in ```json fences, answer Python dicts instead of JSON, drop quotes, leave trailing commas,
-get cut off by the token limit, say "mark 3", or rename the objects slightly (REFERENCE §2, §4). The
+get cut off by the token limit, say "mark 3", or rename the objects slightly. The
 grounding step must still get a usable, consistent answer, and the user must see what was wrong: every
 repair or dropped item is noted in `problems`.
 """
@@ -18,6 +18,12 @@ from typing import Any
 
 MAX_TEXT = 50_000  # answers are a few hundred tokens; bound the work on pathological input
 MAX_NAMES = 8  # an instruction needs two or three objects; more is chatter
+MAX_ITEMS = 200  # list items read when looking for names (a looping answer repeats one item thousands of times)
+#: Python-literal answers are read with ast.literal_eval only up to this length: CPython's parser takes
+#: ~0.1 s on 20,000 characters, and a real {name: [marks]} answer is a few hundred. Longer text still
+#: goes through JSON, the repair and the key: value reading.
+MAX_LITERAL = 4_000
+MAX_DEPTH = 32  # brackets nested deeper than this are not a {name: [marks]} answer
 
 _THINK_RE = re.compile(r"<think>.*?(?:</think>|$)", re.DOTALL | re.IGNORECASE)
 _FENCE_RE = re.compile(r"```[ \t]*[A-Za-z0-9_+-]*[ \t]*\n?(.*?)(?:```|$)", re.DOTALL)
@@ -122,9 +128,19 @@ def _pairs_of(obj: Any, depth: int = 0) -> list[tuple[str, Any]] | None:
     return None
 
 
-_KEY = r"(?P<key>\"[^\"\n]*\"|'[^'\n]*'|[A-Za-z_][\w \-'.]{0,60}?)"
-_REGEX_PAIR_RE = re.compile(_KEY + r"\s*:\s*(?P<val>\[[^\]\[{}]*\]?|\"[^\"]*\"|'[^']*'|[^,{}\n]*)")
-_LINE_PAIR_RE = re.compile(r"^[\s\-*•\d.)]*\**\s*" + _KEY + r"\s*\**\s*(?::|=|->|→)\s*(?P<val>.*)$")
+# A key: quoted, or a short name. The name runs possessively (`{0,60}+`, no backtracking into it; "-" stops
+# it only before ">" so "name -> 3" still reads), so each start position costs at most 61 steps.
+_QKEY = r"\"[^\"\n]*\"|'[^'\n]*'"
+_UKEY = r"[A-Za-z_](?:[\w '.]|-(?!>)){0,60}+"
+_KEY = rf"(?P<key>{_QKEY}|{_UKEY})"
+# Inside braces a name starts only where a run of name characters starts: one start per run keeps a
+# 50,000-letter run at 61 steps instead of 61 per letter.
+_REGEX_PAIR_RE = re.compile(
+    rf"(?P<key>{_QKEY}|(?<![\w \-'.]){_UKEY})" + r"\s*+:\s*+(?P<val>\[[^\]\[{}]*\]?|\"[^\"]*\"|'[^']*'|[^,{}\n]*)"
+)
+# Possessive runs (`*+`) and no two adjacent quantifiers over the same characters: on 50,000 `*` or spaces
+# a backtracking split of one run between two quantifiers is quadratic (minutes); these are linear.
+_LINE_PAIR_RE = re.compile(r"^[\s\-*•\d.)]*+" + _KEY + r"[\s*]*+(?::|=|->|→)\s*(?P<val>.*)$")
 
 
 def _regex_pairs(text: str) -> list[tuple[str, Any]]:
@@ -238,7 +254,7 @@ def _names(text: str) -> list[str]:
     quoted = re.findall(r"\"([^\"\n]{1,80})\"", body)
     if quoted:
         return _clean_names(quoted)
-    items = re.split(r"[\n,;]+", body)
+    items = re.split(r"[\n,;]+", body, maxsplit=MAX_ITEMS)[:MAX_ITEMS]
     return _clean_names([re.sub(r"^\s*(?:[-*•]|\d+[.)])\s*", "", it) for it in items])
 
 
@@ -254,7 +270,9 @@ def _flatten_strings(obj: Any, depth: int = 0) -> list[str]:
 
 def _clean_names(items: list[str]) -> list[str]:
     out: list[str] = []
-    for it in items:
+    for it in items[:MAX_ITEMS]:
+        if len(it) > 4 * 60:  # a name is at most 60 characters after normalising: skip the work
+            continue
         n = _norm(it)
         # Chatter ("here are the objects needed") is not a name: names are short.
         if n and len(n) <= 60 and len(n.split()) <= 6 and n not in out:
@@ -295,20 +313,27 @@ def _unwrap(text: str, opener: str) -> str:
     return text.replace("```", "") if blocks else text
 
 
+_BRACKET_RES = {
+    (o, c): re.compile("[" + re.escape("\\\"'" + o + c) + "]") for o, c in (("{", "}"), ("[", "]"))
+}
+_CLOSER_RE = re.compile(r'[\\"{}\[\]]')
+
+
 def _candidates(text: str, open_ch: str, close_ch: str) -> list[str]:
     """The outermost balanced span from the first `open_ch`, then first-to-last, then an unclosed tail."""
     start = text.find(open_ch)
     if start < 0:
         return []
     out: list[str] = []
-    depth, quote, escaped = 0, "", False
-    for i in range(start, len(text)):
-        c = text[i]
+    depth, quote, escaped_at = 0, "", -2
+    # Only quotes, backslashes and the two brackets matter: jump between them (C speed over the rest).
+    for m in _BRACKET_RES[(open_ch, close_ch)].finditer(text, start):
+        i, c = m.start(), m.group()
         if quote:
-            if escaped:
-                escaped = False
+            if escaped_at == i - 1:
+                escaped_at = -2
             elif c == "\\":
-                escaped = True
+                escaped_at = i
             elif c == quote:
                 quote = ""
             continue
@@ -316,6 +341,8 @@ def _candidates(text: str, open_ch: str, close_ch: str) -> list[str]:
             quote = c
         elif c == open_ch:
             depth += 1
+            if depth > MAX_DEPTH:
+                break  # no answer nests this deep: only the first-to-last span and the tail are tried
         elif c == close_ch:
             depth -= 1
             if depth == 0:
@@ -335,6 +362,8 @@ def _load(s: str) -> Any | None:
             return json.loads(attempt)
         except Exception:
             pass
+        if len(attempt) > MAX_LITERAL:
+            continue
         try:
             return ast.literal_eval(attempt)
         except Exception:
@@ -345,34 +374,42 @@ def _load(s: str) -> Any | None:
 def _repair(s: str) -> str:
     """Make near-JSON loadable: unquoted keys, single quotes, Python literals, trailing commas,
     and brackets left open by a truncated answer."""
-    s = re.sub(r"'((?:[^'\\\n]|\\.)*)'", lambda m: '"' + m.group(1).replace('"', '\\"') + '"', s)
-    s = re.sub(
-        r"([{,]\s*)([A-Za-z_][^\"'{}\[\]:,\n]*?)\s*:", lambda m: f'{m.group(1)}"{m.group(2).strip()}":', s
-    )
-    s = re.sub(r"\bNone\b", "null", s)
-    s = re.sub(r"\bTrue\b", "true", s)
-    s = re.sub(r"\bFalse\b", "false", s)
-    s = re.sub(r"(\d)\s*\.\s*(?=[,}\]])", r"\1", s)  # "3." cut mid-number
+    if "'" in s:
+        s = re.sub(r"'((?:[^'\\\n]|\\.)*)'", lambda m: '"' + m.group(1).replace('"', '\\"') + '"', s)
+    # The key runs possessively to the next stop character (it cannot hold ':'), then must meet ':'; a lazy
+    # key followed by `\s*:` re-scanned every trailing space for each key length (quadratic).
+    if ":" in s:
+        s = re.sub(
+            r"([{,]\s*+)([A-Za-z_][^\"'{}\[\]:,\n]*+):", lambda m: f'{m.group(1)}"{m.group(2).strip()}":', s
+        )
+    for word, lit in (("None", "null"), ("True", "true"), ("False", "false")):
+        if word in s:
+            s = re.sub(rf"\b{word}\b", lit, s)
+    if "." in s:
+        s = re.sub(r"(\d)\s*\.\s*(?=[,}\]])", r"\1", s)  # "3." cut mid-number
     s = s.rstrip().rstrip(",:")
     s += _closers(s)
-    return re.sub(r",\s*([}\]])", r"\1", s)
+    return re.sub(r",\s*([}\]])", r"\1", s) if "," in s else s
 
 
 def _closers(s: str) -> str:
     stack: list[str] = []
-    quote, escaped = "", False
-    for c in s:
+    quote, escaped_at = "", -2
+    for m in _CLOSER_RE.finditer(s):
+        i, c = m.start(), m.group()
         if quote:
-            if escaped:
-                escaped = False
+            if escaped_at == i - 1:
+                escaped_at = -2
             elif c == "\\":
-                escaped = True
+                escaped_at = i
             elif c == quote:
                 quote = ""
         elif c == '"':
             quote = c
         elif c in "{[":
             stack.append("}" if c == "{" else "]")
+            if len(stack) > MAX_DEPTH:
+                return ""  # too deep to be an answer: left unloadable rather than closed 50,000 times
         elif c in "}]" and stack and stack[-1] == c:
             stack.pop()
     return ('"' if quote else "") + "".join(reversed(stack))

@@ -229,3 +229,43 @@ def test_parse_names_never_raises(text: str) -> None:
 def test_parse_names_reads_lists_exactly(names: list[str], fenced: bool) -> None:
     text = json.dumps(names)
     assert parse_names(f"```json\n{text}\n```" if fenced else text) == names
+
+
+# --------------------------------------------------------------------------------------------- time bounds
+# A looping VLM writes tens of thousands of the same character. The parser must stay linear: the target is
+# < 50 ms for 50,000 characters (`obeyed bench parse` prints the medians); the bound asserted here is 1 s,
+# twenty times the target, so it only catches super-linear behaviour (which took minutes on these inputs).
+LONG = 50_000
+SLOW_S = 1.0
+DEGENERATE = ["*", " ", "{", "[", "'", '"', "{a", "a ", "a:", "{x,", "x\n", "- *", "1", ": ", "{'", "\\", "`"]
+
+
+def _worst_call_s(text: str) -> float:
+    import time
+
+    worst = 0.0
+    for fn in (lambda: parse_selection(text, NAMES, VALID), lambda: parse_names(text)):
+        t = time.perf_counter()
+        fn()
+        worst = max(worst, time.perf_counter() - t)
+    return worst
+
+
+@pytest.mark.parametrize("unit", DEGENERATE)
+@pytest.mark.parametrize("tail", ["", "!", "}", ": [1]"])
+def test_degenerate_answers_parse_in_linear_time(unit: str, tail: str) -> None:
+    text = (unit * (LONG // len(unit)))[: LONG - len(tail)] + tail
+    assert _worst_call_s(text) < SLOW_S, f"{unit!r} x {LONG} + {tail!r}"
+
+
+_CHUNK = st.text(alphabet=st.sampled_from(list("*- \n\t{}[]:,'\"#`ab1.=>")), min_size=1, max_size=6)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(chunks=st.lists(_CHUNK, min_size=1, max_size=3), head=st.sampled_from(["", "{", "```json\n", "ketchup bottle"]))
+def test_repetitive_answers_fuzzed_for_time(chunks: list[str], head: str) -> None:
+    """Degenerate answers of every shape a loop produces: one to three short chunks repeated to 50,000 chars."""
+    unit = "".join(chunks)
+    text = head + unit * ((LONG - len(head)) // len(unit))
+    assert _worst_call_s(text) < SLOW_S, f"{unit!r} repeated after {head!r}"
+    _check_invariants(text, NAMES, VALID)

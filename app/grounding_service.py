@@ -2,9 +2,17 @@
 
 A robot-side client posts both camera frames and the instruction; the service returns the grounded views
 the policy should see and the selections. Frames travel as multipart files: RGB as PNG / JPEG or `.npy`,
-depth as `.npy` float32 metres (or uint16 millimetres). A `session` keeps a grounder's tracking state
+depth as `.npy` float32 metres (or uint16 millimetres). A `session` keeps one rollout's tracking state
 between calls, so the gate works across a rollout: `reset=true` starts one (parses the instruction and
 calls the VLM), later calls step it.
+
+The backends (segmenter, VLM, depth) are built once, when the service is created: a bad spec fails there,
+and `--vlm hf:PATH` loads its model once for every session. Grounding runs in a worker thread (one request
+at a time, since the backends are shared), so the event loop keeps answering `/healthz` and new uploads.
+
+Limits, checked before any work: the body and each field have a byte limit and unknown fields are refused
+while the body streams in; image sizes are read from the PNG / JPEG / .npy header and refused over
+`MAX_SIDE` or `MAX_PIXELS` before decoding; JSON fields nested deeper than `MAX_JSON_DEPTH` are refused.
 """
 
 from __future__ import annotations
@@ -12,21 +20,38 @@ from __future__ import annotations
 import base64
 import io
 import json
+import re
+import struct
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
 from fastapi import FastAPI, File, Form, HTTPException, UploadFile
+from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
+from app.security import Access, install
+from app.upload_limits import UploadLimits
+from obeyed_core.geometry.depth import DepthBackend, make_depth
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.types import CameraFrame, GroundedObservation, Observation, SegInfo
+from obeyed_core.vlm import VlmClient, make_vlm
+from obeyed_core.vlm.base import VlmError
 
-MAX_FILE_BYTES = 32 * 1024 * 1024
 MAX_SIDE = 4096
+MAX_PIXELS = 4096 * 2304  # a 4K frame; what one view may hold, read from the header before decoding
+MAX_FILE_BYTES = 48 * 1024 * 1024  # MAX_PIXELS float32 depth as .npy, plus its header
+MAX_TEXT_BYTES = 64 * 1024  # a JSON matrix or seg_ids map; the instruction is limited to 500 characters
+MAX_JSON_DEPTH = 4  # seg_ids {id: {name, kind}} is 2 deep, a 4x4 matrix 2: more is not one of these fields
 MAX_SESSIONS = 8
+FILE_FIELDS = ("base_rgb", "wrist_rgb", "base_depth", "wrist_depth", "base_seg", "wrist_seg")
+TEXT_FIELDS = ("instruction", "base_K", "wrist_K", "base_T_world_cam", "wrist_T_world_cam", "seg_ids", "q",
+               "session", "reset")
+MAX_BODY_BYTES = len(FILE_FIELDS) * MAX_FILE_BYTES + len(TEXT_FIELDS) * MAX_TEXT_BYTES
 
 
 class ViewResult(BaseModel):
@@ -51,6 +76,35 @@ class GroundingResponse(BaseModel):
     timings_ms: dict[str, float]
 
 
+class HealthResponse(BaseModel):
+    ok: bool = Field(description="true once the backends are built (the service answers only then)")
+    ready: bool
+    segmenter: str
+    vlm: str
+    depth: str
+    mode: str
+    crossview: str
+
+
+class ErrorResponse(BaseModel):
+    detail: str = Field(description="what was wrong with the request and how to fix it")
+
+
+class ValidationErrorResponse(BaseModel):
+    detail: str | list[dict[str, Any]] = Field(
+        description="a sentence naming the field, or FastAPI's list of field errors")
+
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorResponse, "description": "Host not allowed, or a malformed multipart body"},
+    401: {"model": ErrorResponse, "description": "access token missing or wrong (servers bound beyond loopback)"},
+    409: {"model": ErrorResponse, "description": "reset=false for a session that was never started"},
+    413: {"model": ErrorResponse, "description": "body, field or image over its limit (checked before decoding)"},
+    422: {"model": ValidationErrorResponse, "description": "a field is missing, unreadable or the wrong shape"},
+    502: {"model": ErrorResponse, "description": "the VLM backend failed to answer"},
+}
+
+
 def _png_b64(img: np.ndarray) -> str:
     ok, enc = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     if not ok:
@@ -69,24 +123,65 @@ async def _read(upload: UploadFile | None, field: str) -> bytes | None:
     return data
 
 
+def _check_size(w: int, h: int, field: str) -> None:
+    if w * h > MAX_PIXELS or max(w, h) > MAX_SIDE:
+        raise HTTPException(413, f"{field}: image size {w}x{h} over the limit ({MAX_SIDE} px a side, "
+                                 f"{MAX_PIXELS:,} pixels); send a smaller frame")
+    if min(w, h) < 8:
+        raise HTTPException(422, f"{field}: image size {w}x{h} below 8 px a side")
+
+
+def image_header_size(data: bytes, field: str) -> tuple[int, int]:
+    """(width, height) of PNG / JPEG bytes from the header alone (the PNG IHDR chunk, the JPEG SOF marker)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        return struct.unpack(">II", data[16:24])
+    if data[:2] == b"\xff\xd8":
+        size = _jpeg_size(data)
+        if size is not None:
+            return size
+        raise HTTPException(422, f"{field}: a JPEG without a readable frame header")
+    raise HTTPException(422, f"{field}: not a PNG / JPEG image nor an .npy array")
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            i += 2
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # start of frame
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return w, h
+        i += 2 + struct.unpack(">H", data[i + 2 : i + 4])[0]
+    return None
+
+
 def decode_rgb(data: bytes, field: str) -> np.ndarray:
-    """An RGB uint8 H x W x 3 image from PNG / JPEG bytes or an .npy array."""
+    """An RGB uint8 H x W x 3 image from PNG / JPEG bytes or an .npy array; sizes checked before decoding."""
     if data[:6] == b"\x93NUMPY":
-        arr = _load_npy(data, field)
+        arr = _load_npy(data, field, image=True)
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
             raise HTTPException(422, f"{field}: expected uint8 H x W x 3, got {arr.dtype} {arr.shape}")
-    else:
+        return np.ascontiguousarray(arr)
+    w, h = image_header_size(data, field)
+    _check_size(w, h, field)
+    try:
         bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise HTTPException(422, f"{field}: not a PNG / JPEG image nor an .npy array")
-        arr = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    if max(arr.shape[:2]) > MAX_SIDE or min(arr.shape[:2]) < 8:
-        raise HTTPException(422, f"{field}: size {arr.shape[1]}x{arr.shape[0]} outside 8..{MAX_SIDE} px")
-    return np.ascontiguousarray(arr)
+    except cv2.error as e:
+        raise HTTPException(422, f"{field}: the image does not decode ({e.err})") from e
+    if bgr is None or bgr.shape[:2] != (h, w):
+        raise HTTPException(422, f"{field}: the {w}x{h} image does not decode (truncated or corrupt)")
+    return np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
 def decode_depth(data: bytes, field: str, shape: tuple[int, int]) -> np.ndarray:
-    arr = _load_npy(data, field)
+    arr = _load_npy(data, field, image=True)
     if arr.shape != shape:
         raise HTTPException(422, f"{field}: shape {arr.shape} does not match the RGB image {shape}")
     if arr.dtype == np.uint16:
@@ -99,7 +194,26 @@ def decode_depth(data: bytes, field: str, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
-def _load_npy(data: bytes, field: str) -> np.ndarray:
+def _npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], np.dtype]:
+    f = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f)
+    except Exception as e:  # noqa: BLE001 - any header failure is the client's bad input
+        raise HTTPException(422, f"{field}: not a readable .npy array ({e})") from e
+    return shape, dtype
+
+
+def _load_npy(data: bytes, field: str, *, image: bool = False) -> np.ndarray:
+    """An .npy array; its header's shape and dtype are checked first, so a lying header costs nothing."""
+    shape, dtype = _npy_header(data, field)
+    if dtype.hasobject or not shape or len(shape) > 3:
+        raise HTTPException(422, f"{field}: expected a numeric H x W (x C) array, got {dtype} {shape}")
+    if image:
+        _check_size(shape[1] if len(shape) > 1 else 1, shape[0], field)
+    if int(np.prod(shape)) * dtype.itemsize > len(data):
+        raise HTTPException(422, f"{field}: the .npy header promises {shape} {dtype} but the file is shorter")
     try:
         return np.load(io.BytesIO(data), allow_pickle=False)
     except Exception as e:  # noqa: BLE001 - any parse failure is the client's bad input
@@ -107,15 +221,44 @@ def _load_npy(data: bytes, field: str) -> np.ndarray:
 
 
 def decode_seg(data: bytes, field: str, shape: tuple[int, int]) -> np.ndarray:
-    arr = _load_npy(data, field)
+    arr = _load_npy(data, field, image=True)
     if arr.shape != shape or arr.dtype.kind not in "iu":
         raise HTTPException(422, f"{field}: expected integer ids of shape {shape}, got {arr.dtype} {arr.shape}")
     return arr.astype(np.int32)
 
 
-def parse_seg_ids(text: str) -> dict[int, SegInfo]:
+_JSON_STRUCT = re.compile(r'[\[\]{}"\\]')
+
+
+def loads_bounded(text: str, field: str) -> Any:
+    """json.loads after checking the nesting depth (no RecursionError on `[` x 100,000)."""
+    depth, in_str, escaped_at = 0, False, -2
+    for m in _JSON_STRUCT.finditer(text):
+        i, c = m.start(), m.group()
+        if in_str:
+            if escaped_at == i - 1:
+                escaped_at = -2
+            elif c == "\\":
+                escaped_at = i
+            elif c == '"':
+                in_str = False
+        elif c == '"':
+            in_str = True
+        elif c in "[{":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                raise HTTPException(422, f"{field}: JSON nested deeper than {MAX_JSON_DEPTH} levels")
+        else:
+            depth -= 1
     try:
-        raw = json.loads(text)
+        return json.loads(text)
+    except ValueError as e:
+        raise HTTPException(422, f"{field}: not valid JSON ({e})") from e
+
+
+def parse_seg_ids(text: str) -> dict[int, SegInfo]:
+    raw = loads_bounded(text, "seg_ids")
+    try:
         return {int(k): SegInfo(str(v["name"]), v["kind"]) for k, v in raw.items()}
     except (ValueError, TypeError, KeyError, AttributeError) as e:
         raise HTTPException(422, f'seg_ids: expected JSON {{id: {{"name", "kind"}}}} ({e})') from e
@@ -124,9 +267,10 @@ def parse_seg_ids(text: str) -> dict[int, SegInfo]:
 def parse_matrix(text: str, shape: tuple[int, ...], field: str) -> np.ndarray:
     """A JSON array of the given shape (a 3x3 K, a 4x4 pose, a 7-vector q), finite, or a 422."""
     want = "x".join(map(str, shape))
+    raw = loads_bounded(text, field)
     try:
-        m = np.asarray(json.loads(text), dtype=np.float64)
-    except (ValueError, TypeError) as e:
+        m = np.asarray(raw, dtype=np.float64)
+    except (ValueError, TypeError, OverflowError) as e:
         raise HTTPException(422, f"{field}: expected a JSON {want} array of numbers ({e})") from e
     if m.shape != shape or not np.isfinite(m).all():
         raise HTTPException(422, f"{field}: expected a finite {want} array, got shape {m.shape}")
@@ -134,11 +278,12 @@ def parse_matrix(text: str, shape: tuple[int, ...], field: str) -> np.ndarray:
 
 
 class _Sessions:
-    """A small LRU of grounders keyed by session id (each one holds tracking state)."""
+    """A small LRU of per-rollout grounders keyed by session id; they all share the service's backends."""
 
     def __init__(self, factory: Callable[[], PerceptionGrounder]) -> None:
         self._factory = factory
         self._items: OrderedDict[str, PerceptionGrounder] = OrderedDict()
+        #: One grounding at a time: the backends (a loaded model, a CUDA context) are shared.
         self.lock = threading.Lock()
 
     def get(self, sid: str, *, create: bool) -> PerceptionGrounder:
@@ -161,22 +306,77 @@ def _view_result(g: GroundedObservation, view: str) -> ViewResult:
                       marks=len(gv.proposals), grounded_png=_png_b64(gv.image), policy_png=_png_b64(gv.policy_image))
 
 
-def create_service(*, segmenter: str = "tabletop", vlm: str = "oracle", depth: str = "sensor",
-                   config: GrounderConfig | None = None) -> FastAPI:
-    """The FastAPI app; one grounder per session, all sharing the configured backends."""
+def _label(backend: Any, spec: Any) -> str:
+    return spec if isinstance(spec, str) else str(getattr(backend, "name", None) or type(backend).__name__)
+
+
+def _limits() -> dict[str, int]:
+    return {**dict.fromkeys(FILE_FIELDS, MAX_FILE_BYTES), **dict.fromkeys(TEXT_FIELDS, MAX_TEXT_BYTES)}
+
+
+def create_service(*, segmenter: Segmenter | str = "tabletop", vlm: VlmClient | str = "oracle",
+                   depth: DepthBackend | str = "sensor", config: GrounderConfig | None = None,
+                   access: Access | None = None) -> FastAPI:
+    """The FastAPI app. Builds the backends now (a bad spec raises ValueError / FileNotFoundError here);
+    one grounder per session, all sharing them. `access`: token and Host rules (default: loopback only)."""
     cfg = config or GrounderConfig()
+    seg_b = make_segmenter(segmenter) if isinstance(segmenter, str) else segmenter
+    vlm_b = make_vlm(vlm) if isinstance(vlm, str) else vlm
+    depth_b = make_depth(depth) if isinstance(depth, str) else depth
+    PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg).close()  # checks mode, crossview
     app = FastAPI(title="OBEYED grounding service",
                   description="Perception grounding (OBEYED-VLA): set-of-mark VLM selection, cross-view "
                               "matching and masked colorized depth for a VLA policy.")
-    sessions = _Sessions(lambda: PerceptionGrounder(segmenter=segmenter, vlm=vlm, depth=depth, config=cfg))
+    sessions = _Sessions(lambda: PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg))
     app.state.sessions = sessions
+    health = HealthResponse(ok=True, ready=True, segmenter=_label(seg_b, segmenter),
+                            vlm=vlm_b.label, depth=_label(depth_b, depth), mode=cfg.mode, crossview=cfg.crossview)
 
-    @app.get("/healthz")
-    def healthz() -> dict:
-        return {"ok": True, "segmenter": segmenter, "vlm": "sim oracle" if vlm == "oracle" else vlm,
-                "depth": depth, "mode": cfg.mode, "crossview": cfg.crossview}
+    @app.get("/healthz", response_model=HealthResponse, responses={k: _ERRORS[k] for k in (400, 401)})
+    def healthz() -> HealthResponse:
+        return health
 
-    @app.post("/ground", response_model=GroundingResponse)
+    _add_ground_route(app, sessions)
+    app.add_middleware(UploadLimits, path="/ground", limits=_limits(), max_body=MAX_BODY_BYTES)
+    install(app, access)
+    return app
+
+
+def _frames(raw: dict[str, bytes | None], texts: dict[str, str]) -> Observation:
+    """Decode and check every field (in a worker thread: PNG decoding is real work)."""
+    ids = parse_seg_ids(texts["seg_ids"])
+    frames = {}
+    for view in ("base", "wrist"):
+        rgb = decode_rgb(raw[f"{view}_rgb"] or b"", f"{view}_rgb")
+        d_bytes, s_bytes = raw[f"{view}_depth"], raw[f"{view}_seg"]
+        d = decode_depth(d_bytes, f"{view}_depth", rgb.shape[:2]) if d_bytes is not None else None
+        seg = decode_seg(s_bytes, f"{view}_seg", rgb.shape[:2]) if s_bytes is not None else None
+        frames[view] = CameraFrame(rgb=rgb, depth=d, K=parse_matrix(texts[f"{view}_K"], (3, 3), f"{view}_K"),
+                                   T_world_cam=parse_matrix(texts[f"{view}_T_world_cam"], (4, 4),
+                                                            f"{view}_T_world_cam"),
+                                   seg=seg, seg_ids=ids if seg is not None else None)
+    qv = parse_matrix(texts["q"], (7,), "q")
+    return Observation(base=frames["base"], wrist=frames["wrist"], q=qv, instruction=texts["instruction"])
+
+
+def _ground_blocking(sessions: _Sessions, raw: dict[str, bytes | None], texts: dict[str, str], session: str,
+                     reset: bool) -> GroundingResponse:
+    obs = _frames(raw, texts)
+    with sessions.lock:
+        grounder = sessions.get(session, create=reset)
+        try:
+            g = grounder.start(texts["instruction"], obs) if reset else grounder.step(obs)
+        except VlmError as e:
+            raise HTTPException(502, f"the VLM failed: {e}") from e
+        except ValueError as e:  # a backend that cannot use these frames (e.g. no depth)
+            raise HTTPException(422, str(e)) from e
+    return GroundingResponse(session=session, names=g.names, rejected=g.rejected, reason=g.reason,
+                             vlm=g.vlm_label, regrounded=g.regrounded, vlm_calls=g.vlm_calls,
+                             base=_view_result(g, "base"), wrist=_view_result(g, "wrist"), timings_ms=g.timings.ms)
+
+
+def _add_ground_route(app: FastAPI, sessions: _Sessions) -> None:
+    @app.post("/ground", response_model=GroundingResponse, responses=_ERRORS)
     async def ground(
         instruction: str = Form(..., min_length=1, max_length=500),
         base_rgb: UploadFile = File(..., description="PNG / JPEG or .npy uint8 HxWx3"),
@@ -194,30 +394,10 @@ def create_service(*, segmenter: str = "tabletop", vlm: str = "oracle", depth: s
         session: str = Form("default", max_length=64),
         reset: bool = Form(True, description="start a new rollout (parse + ground) instead of stepping"),
     ) -> GroundingResponse:
-        ids = parse_seg_ids(seg_ids)
-        frames = {}
-        for view, rgb_f, depth_f, seg_f, k_s, t_s in (
-                ("base", base_rgb, base_depth, base_seg, base_K, base_T_world_cam),
-                ("wrist", wrist_rgb, wrist_depth, wrist_seg, wrist_K, wrist_T_world_cam)):
-            rgb = decode_rgb(await _read(rgb_f, f"{view}_rgb") or b"", f"{view}_rgb")
-            d_bytes = await _read(depth_f, f"{view}_depth")
-            d = decode_depth(d_bytes, f"{view}_depth", rgb.shape[:2]) if d_bytes is not None else None
-            s_bytes = await _read(seg_f, f"{view}_seg")
-            seg = decode_seg(s_bytes, f"{view}_seg", rgb.shape[:2]) if s_bytes is not None else None
-            frames[view] = CameraFrame(rgb=rgb, depth=d, K=parse_matrix(k_s, (3, 3), f"{view}_K"),
-                                       T_world_cam=parse_matrix(t_s, (4, 4), f"{view}_T_world_cam"),
-                                       seg=seg, seg_ids=ids if seg is not None else None)
-        qv = parse_matrix(q, (7,), "q")
-        obs = Observation(base=frames["base"], wrist=frames["wrist"], q=qv, instruction=instruction)
-        with sessions.lock:
-            grounder = sessions.get(session, create=reset)
-            try:
-                g = grounder.start(instruction, obs) if reset else grounder.step(obs)
-            except ValueError as e:  # a backend that cannot use these frames (e.g. no depth)
-                raise HTTPException(422, str(e)) from e
-        return GroundingResponse(session=session, names=g.names, rejected=g.rejected, reason=g.reason,
-                                 vlm=g.vlm_label, regrounded=g.regrounded, vlm_calls=g.vlm_calls,
-                                 base=_view_result(g, "base"), wrist=_view_result(g, "wrist"),
-                                 timings_ms=g.timings.ms)
-
-    return app
+        uploads = {"base_rgb": base_rgb, "wrist_rgb": wrist_rgb, "base_depth": base_depth,
+                   "wrist_depth": wrist_depth, "base_seg": base_seg, "wrist_seg": wrist_seg}
+        raw = {k: await _read(u, k) for k, u in uploads.items()}
+        texts = {"instruction": instruction, "base_K": base_K, "wrist_K": wrist_K, "seg_ids": seg_ids, "q": q,
+                 "base_T_world_cam": base_T_world_cam, "wrist_T_world_cam": wrist_T_world_cam}
+        # Segmentation and the VLM run in a worker thread: the event loop stays free for /healthz.
+        return await run_in_threadpool(_ground_blocking, sessions, raw, texts, session, reset)

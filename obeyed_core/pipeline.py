@@ -152,6 +152,10 @@ class PerceptionGrounder:
             names = list(rules.names)
         self.names = names
         self.spatial = rules.spatial or (spatial_word(names[0]) if names else None)
+        if not names:  # a blank instruction, or one in words no parser reads: nothing to ground, say so
+            self.rejected = True
+            self.reason = (f"no object named in the instruction {instruction[:80]!r} ({self.language_label} "
+                           f"found none): say which object to move, e.g. 'put the ketchup bottle in the grey bin'")
 
     def _count(self, raw: str) -> None:
         """One VLM call happened when it left an answer (prompts skip the call when nothing can be asked)."""

@@ -13,11 +13,39 @@ from obeyed_core.cli.registry import Commands
 
 
 def cmd_studio(args: argparse.Namespace) -> int:
-    from app.studio import run_studio
+    from app.security import insecure_refusal
 
-    run_studio(host=args.host, port=args.port, api_port=args.api_port, vlm=args.vlm, policy=args.policy,
-               episodes_dir=Path(args.episodes), size=common.parse_size(args.size), block=True)
+    api_port = args.port + 1 if args.api_port is None else args.api_port
+    refusal = insecure_refusal(args.host, args.insecure)
+    if refusal:
+        raise common.CliError(refusal)
+    common.check_port(args.host, args.port, "studio (viser)")
+    common.check_port(args.host, api_port, "studio API")
+    size = common.parse_size(args.size)
+    access = _access(args)
+    from app.studio import run_studio  # SAPIEN and viser: only once the command line is known to be good
+
+    run_studio(host=args.host, port=args.port, api_port=api_port, vlm=args.vlm, policy=args.policy,
+               episodes_dir=Path(args.episodes), size=size, block=True,
+               access=access, insecure=args.insecure, token_generated=_generated(args))
     return 0
+
+
+def _access(args: argparse.Namespace):  # noqa: ANN202
+    from app.security import access_for
+
+    try:
+        return access_for(args.host, token=args.token, allow_hosts=args.allow_host or ())
+    except ValueError as e:
+        raise common.CliError(str(e)) from None
+
+
+def _generated(args: argparse.Namespace) -> bool:
+    import os
+
+    from app.security import TOKEN_ENV
+
+    return not (args.token or os.environ.get(TOKEN_ENV))
 
 
 def cmd_bench_studio(args: argparse.Namespace) -> int:
@@ -33,19 +61,39 @@ def cmd_serve_grounding(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.grounding_service import create_service
+    from app.security import announce
 
+    common.check_port(args.host, args.port, "grounding service")
+    access = _access(args)
+    # Builds the backends now: a bad --segmenter / --vlm / --depth ends here in one line, before listening.
     app = create_service(segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
-                         config=common.grounder_config(args))
-    print(f"grounding service on http://{args.host}:{args.port} (docs at /docs, VLM {args.vlm})", file=sys.stderr)
+                         config=common.grounder_config(args), access=access)
+    announce(access, args.host, args.port, "the grounding service", generated=_generated(args))
+    print(f"grounding service listening on http://{args.host}:{args.port} (docs at /docs, VLM {args.vlm})",
+          file=sys.stderr)
     uvicorn.run(app, host=args.host, port=args.port, log_level="info")
     return 0
+
+
+def _add_access_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--token", default=None,
+                   help="access token required beyond loopback (default: $OBEYED_TOKEN, else generated and "
+                        "printed once)")
+    p.add_argument("--allow-host", action="append", default=None, metavar="NAME",
+                   help="another Host name the server answers to (repeatable; loopback names and the bound "
+                        "host always are)")
 
 
 def register(commands: Commands) -> None:
     p = commands.add("studio", cmd_studio,
                      help="the studio: live grounding, teleop, recording, rollouts, mask correction")
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="bind address (default 127.0.0.1: this machine only; any other needs --insecure)")
     p.add_argument("--port", type=int, default=8080, help="the viser UI; the web API listens on port + 1")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow --host beyond loopback although the viser UI port cannot check a token "
+                        "(the web API still requires it)")
+    _add_access_args(p)
     p.add_argument("--api-port", type=int, default=None)
     p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
     p.add_argument("--policy", default="expert", help="expert | grounded-geometric | openpi:HOST:PORT")
@@ -61,7 +109,9 @@ def register(commands: Commands) -> None:
 
     p = commands.add("grounding", cmd_serve_grounding, group="serve",
                      help="the grounding module as an HTTP service (OpenAPI at /docs)")
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="bind address (default 127.0.0.1; any other requires the access token)")
     p.add_argument("--port", type=int, default=8090)
+    _add_access_args(p)
     common.add_grounder_args(p)
     p.set_defaults(segmenter="tabletop", depth="sensor")

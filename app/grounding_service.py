@@ -123,12 +123,12 @@ async def _read(upload: UploadFile | None, field: str) -> bytes | None:
     return data
 
 
-def _check_size(w: int, h: int, field: str) -> None:
+def _check_size(w: int, h: int, field: str, *, min_side: int = 8) -> None:
     if w * h > MAX_PIXELS or max(w, h) > MAX_SIDE:
         raise HTTPException(413, f"{field}: image size {w}x{h} over the limit ({MAX_SIDE} px a side, "
                                  f"{MAX_PIXELS:,} pixels); send a smaller frame")
-    if min(w, h) < 8:
-        raise HTTPException(422, f"{field}: image size {w}x{h} below 8 px a side")
+    if min(w, h) < min_side:
+        raise HTTPException(422, f"{field}: image size {w}x{h} below {min_side} px a side")
 
 
 def image_header_size(data: bytes, field: str) -> tuple[int, int]:
@@ -168,6 +168,7 @@ def decode_rgb(data: bytes, field: str) -> np.ndarray:
         arr = _load_npy(data, field, image=True)
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
             raise HTTPException(422, f"{field}: expected uint8 H x W x 3, got {arr.dtype} {arr.shape}")
+        _check_size(arr.shape[1], arr.shape[0], field)
         return np.ascontiguousarray(arr)
     w, h = image_header_size(data, field)
     _check_size(w, h, field)
@@ -211,7 +212,7 @@ def _load_npy(data: bytes, field: str, *, image: bool = False) -> np.ndarray:
     if dtype.hasobject or not shape or len(shape) > 3:
         raise HTTPException(422, f"{field}: expected a numeric H x W (x C) array, got {dtype} {shape}")
     if image:
-        _check_size(shape[1] if len(shape) > 1 else 1, shape[0], field)
+        _check_size(shape[1] if len(shape) > 1 else 1, shape[0], field, min_side=1)
     if int(np.prod(shape)) * dtype.itemsize > len(data):
         raise HTTPException(422, f"{field}: the .npy header promises {shape} {dtype} but the file is shorter")
     try:

@@ -84,6 +84,16 @@ def _own_names() -> set[str]:
     return {n for n in names if n}
 
 
+def insecure_refusal(host: str, insecure: bool) -> str | None:
+    """Why the studio must not bind `host`, or None. Its viser UI (its own websocket server) takes no
+    middleware, so beyond loopback it would be open to anyone: that takes an explicit `--insecure`."""
+    if is_loopback(host) or insecure:
+        return None
+    return (f"--host {host}: the studio's viser UI cannot check an access token, so binding beyond loopback "
+            f"needs --insecure (the web API still requires the token); or reach it through an SSH tunnel: "
+            f"ssh -L 8080:127.0.0.1:8080 -L 8081:127.0.0.1:8081 THIS-HOST")
+
+
 def announce(access: Access, host: str, port: int, what: str, *, generated: bool, stream: Any = None) -> None:
     """The warning and the token line for a server bound beyond loopback (printed once, to stderr)."""
     out = stream or sys.stderr

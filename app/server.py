@@ -52,9 +52,14 @@ def episode_catalog(episodes_dir: Path) -> list[dict[str, Any]]:
     return [_jsonable(e) for e in list_episodes(episodes_dir)]
 
 
-def create_app(state: StudioState) -> FastAPI:
-    """The FastAPI app of one studio; `state` is read on every request (no caching)."""
+def create_app(state: StudioState, access: Any = None) -> FastAPI:
+    """The FastAPI app of one studio; `state` is read on every request (no caching). `access`: the
+    token and Host rules of app.security, installed as middleware (the studio always passes them)."""
     app = FastAPI(title="OBEYED Studio", version="0.1.0")
+    if access is not None:
+        from app.security import install
+
+        install(app, access)
 
     @app.get("/healthz")
     def healthz() -> JSONResponse:

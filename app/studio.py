@@ -8,6 +8,7 @@ Everything binds 127.0.0.1 unless `host` says otherwise: the studio drives a rob
 from __future__ import annotations
 
 import contextlib
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ import viser
 from app.live import LiveView
 from app.rollouts import RolloutBrowser
 from app.scene3d import Scene3D
+from app.security import Access, access_for, announce, insecure_refusal, is_loopback
 from app.server import create_app
 from app.session import LiveSession, ScenarioChoice
 from obeyed_core.pipeline import PerceptionGrounder
@@ -78,8 +80,9 @@ class Studio:
             self.session.grounder.close()
 
 
-def _start_api(studio_state: Any, host: str, port: int) -> tuple[uvicorn.Server, threading.Thread]:
-    config = uvicorn.Config(create_app(studio_state), host=host, port=port, log_level="warning",
+def _start_api(studio_state: Any, host: str, port: int,
+               access: Access | None = None) -> tuple[uvicorn.Server, threading.Thread]:
+    config = uvicorn.Config(create_app(studio_state, access=access), host=host, port=port, log_level="warning",
                             access_log=False, lifespan="off")
     api = uvicorn.Server(config)
     thread = threading.Thread(target=api.run, name="obeyed-api", daemon=True)
@@ -106,7 +109,8 @@ class _LateState:
 def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | None = None, vlm: str = "oracle",
                policy: str = "expert", episodes_dir: Path = Path("episodes"), size: tuple[int, int] = (360, 270),
                block: bool = True, scenario: ScenarioChoice | None = None,
-               max_steps: int | None = None) -> Studio:
+               max_steps: int | None = None, access: Access | None = None, insecure: bool = False,
+               token_generated: bool = False) -> Studio:
     """Start the studio and print its URLs; with `block` wait for Ctrl-C (then stop), else return it running.
 
     Args:
@@ -117,7 +121,13 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
         size: camera resolution (width, height) of both sim cameras; also what is recorded.
         scenario: the scenario loaded at start (default distractors, k=4, seed 0).
         max_steps: cut episodes after this many 0.1 s steps (default: the session's 600).
+        access: the web API's token and Host rules (default: from `host`, see app.security).
+        insecure: allow a `host` beyond loopback although the viser port cannot check the token.
     """
+    refusal = insecure_refusal(host, insecure)
+    if refusal:
+        raise ValueError(refusal)
+    access = access or access_for(host)
     episodes_dir = Path(episodes_dir)
     episodes_dir.mkdir(parents=True, exist_ok=True)
     api_port = port + 1 if api_port is None else api_port
@@ -140,14 +150,14 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     live = LiveView(server, session, scene, tabs)
     rollouts = RolloutBrowser(server, episodes_dir, tabs)
     session.on_episode_end.append(lambda _p, _o: rollouts.refresh())
-    shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
     with tabs.add_tab("Masks", viser.Icon.BRUSH):
         server.gui.add_markdown(
             f"Correct segmentation masks of recorded episodes and export training data on the "
             f"[mask-correction page](http://{shown_host}:{api_port}/annotate) (opens in a new tab).")
 
     state = _LateState(episodes_dir)
-    api, api_thread = _start_api(state, host, api_port)
+    api, api_thread = _start_api(state, host, api_port, access)
     studio = Studio(server=server, session=session, live=live, rollouts=rollouts, api=api,
                     url=f"http://{shown_host}:{port}", api_url=f"http://{shown_host}:{api_port}",
                     episodes_dir=episodes_dir, _api_thread=api_thread)
@@ -156,6 +166,9 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     print(f"  masks: {studio.api_url}/annotate")
     print(f"  API: {studio.api_url}/api/status  {studio.api_url}/api/episodes  {studio.api_url}/healthz")
     print(f"  episodes: {episodes_dir.resolve()}")
+    announce(access, host, api_port, "the studio API", generated=token_generated)
+    if not is_loopback(host):
+        print(f"WARNING: the viser UI on {host}:{port} has no access control (--insecure)", file=sys.stderr)
     if block:
         studio.wait()
     return studio

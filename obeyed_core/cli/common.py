@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import sys
 from typing import Any
 
@@ -36,6 +37,32 @@ def parse_size(text: str) -> tuple[int, int]:
     if not (16 <= w <= 4096 and 16 <= h <= 4096):
         raise CliError(f"size {text!r}: width and height must lie in 16..4096")
     return w, h
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (episode, cycle and step counts)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
+    return n
+
+
+def check_port(host: str, port: int, what: str) -> None:
+    """A CliError unless `port` is in 1..65535 and free on `host`: checked before a server starts, because
+    a server thread that dies on a bad port leaves the process running with nothing to serve."""
+    if not 1 <= port <= 65535:
+        raise CliError(f"{what} port {port}: must lie in 1..65535")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise CliError(f"{what}: cannot listen on {host}:{port} ({e.strerror or e}); "
+                           f"choose another port or stop what is using it") from None
 
 
 def world(args: argparse.Namespace):  # noqa: ANN201 - SAPIEN is imported lazily

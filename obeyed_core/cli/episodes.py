@@ -14,6 +14,8 @@ def cmd_episodes_list(args: argparse.Namespace) -> int:
 
     from obeyed_core.record.catalog import list_episodes
 
+    if not Path(args.dir).is_dir():
+        raise common.CliError(f"{args.dir}: no such folder of episodes")
     eps = list_episodes(Path(args.dir))
     t = Table(title=f"episodes in {args.dir}")
     for col in ("name", "status", "protocol", "k", "seed", "policy", "frames", "s", "outcome", "MB"):
@@ -33,6 +35,8 @@ def cmd_episodes_list(args: argparse.Namespace) -> int:
 def cmd_episodes_check(args: argparse.Namespace) -> int:
     from obeyed_core.record.catalog import check_episode
 
+    if not Path(args.file).is_file():
+        raise common.CliError(f"{args.file}: no such episode file (.mcap or .mcap.part)")
     report = check_episode(Path(args.file), recover=args.recover)
     print(report.text())
     return 0 if report.ok or report.recovered else 1

@@ -101,12 +101,12 @@ def register(commands: Commands) -> None:
                      help="grounding quality over whole expert rollouts")
     common.add_scenario_args(p)
     common.add_grounder_args(p)
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--episodes", type=common.positive_int, default=10)
+    p.add_argument("--max-steps", type=common.positive_int, default=300)
 
     p = commands.add("grounding", cmd_bench_grounding, group="bench",
                      help="per-stage grounding cycle time; VLM calls gated vs ungated")
-    p.add_argument("--cycles", type=int, default=100)
+    p.add_argument("--cycles", type=common.positive_int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="720x540")
     p.add_argument("--crossview", default="geometric", choices=["vlm", "geometric"])

@@ -28,6 +28,8 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
     from obeyed_core.record.episodes import EpisodeRecording
     from obeyed_core.sim.episode import run_episode, wilson_interval
 
+    if args.record and Path(args.record).exists() and not Path(args.record).is_dir():
+        raise common.CliError(f"--record {args.record}: is a file; name a folder to record episodes into")
     world = common.world(args)
     policy = make_sim_policy(args.policy, vlm=args.vlm, segmenter=args.segmenter)
     grounder = None
@@ -89,11 +91,11 @@ def register(commands: Commands) -> None:
     p = commands.add("demo", cmd_sim_demo, group="sim",
                      help="run a policy (the scripted expert by default) over seeded episodes")
     common.add_scenario_args(p)
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=common.positive_int, default=10)
     p.add_argument("--policy", default="expert", help="expert | grounded-geometric | openpi:HOST:PORT")
     p.add_argument("--vlm", default="oracle")
     p.add_argument("--segmenter", default="sim")
-    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--max-steps", type=common.positive_int, default=300)
     p.add_argument("--record", default=None, help="folder to record each episode into as MCAP")
     p.add_argument("--no-ground", action="store_true",
                    help="record the expert without grounding each step (no marks / grounded views)")

@@ -16,10 +16,8 @@ from fastapi.testclient import TestClient
 
 from app.grounding_service import create_service
 from obeyed_core.pipeline import GrounderConfig
-from obeyed_core.types import Proposals
 from obeyed_core.sim.scenarios import sample_scenario
-
-
+from obeyed_core.types import Proposals
 
 LOCAL = "http://127.0.0.1"
 

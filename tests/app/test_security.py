@@ -77,3 +77,26 @@ def test_bound_host_is_allowed_and_announced(capsys) -> None:  # noqa: ANN001
                                             ("localhost", True), ("0.0.0.0", False), ("192.168.0.3", False)])
 def test_is_loopback(host: str, loop: bool) -> None:
     assert is_loopback(host) is loop
+
+
+def test_studio_api_requires_the_token_beyond_loopback(tmp_path) -> None:  # noqa: ANN001
+    from app.server import create_app
+
+    class State:
+        episodes_dir = tmp_path
+
+        def status_json(self) -> dict:
+            return {}
+
+    access = access_for("0.0.0.0", token=TOKEN, environ={})
+    client = TestClient(create_app(State(), access=access), base_url="http://127.0.0.1:8081")
+    assert client.get("/api/status").status_code == 401
+    assert client.get("/api/status", headers={"authorization": f"Bearer {TOKEN}"}).status_code == 200
+    assert client.get("/healthz", headers={"host": "evil.example"}).status_code == 400
+
+
+def test_studio_refuses_an_exposed_viser_without_insecure() -> None:
+    from app.security import insecure_refusal
+
+    assert "--insecure" in (insecure_refusal("0.0.0.0", False) or "")
+    assert insecure_refusal("0.0.0.0", True) is None and insecure_refusal("127.0.0.1", False) is None

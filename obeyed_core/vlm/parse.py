@@ -23,6 +23,7 @@ MAX_ITEMS = 200  # list items read when looking for names (a looping answer repe
 #: ~0.1 s on 20,000 characters, and a real {name: [marks]} answer is a few hundred. Longer text still
 #: goes through JSON, the repair and the key: value reading.
 MAX_LITERAL = 4_000
+MAX_REPAIR = 8_000  # near-JSON repaired up to this length (a {name: [marks]} answer is a few hundred)
 MAX_DEPTH = 32  # brackets nested deeper than this are not a {name: [marks]} answer
 
 _THINK_RE = re.compile(r"<think>.*?(?:</think>|$)", re.DOTALL | re.IGNORECASE)
@@ -357,7 +358,9 @@ def _candidates(text: str, open_ch: str, close_ch: str) -> list[str]:
 
 
 def _load(s: str) -> Any | None:
-    for attempt in (s, _repair(s)):
+    # The repair (several regex passes, one with a Python callback per quoted string) is for answers of
+    # answer size; a longer span is read as JSON as is, else by the key: value reading.
+    for attempt in (s, _repair(s)) if len(s) <= MAX_REPAIR else (s,):
         try:
             return json.loads(attempt)
         except Exception:

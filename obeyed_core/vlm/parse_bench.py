@@ -1,7 +1,8 @@
 """`obeyed bench parse`: the answer parser's time on long degenerate answers (a looping VLM's output).
 
 Each input is one short unit repeated to `chars` characters; the table gives the median over `repeats`
-calls of `parse_selection` and of `parse_names`. The target is < 50 ms at 50,000 characters for every input.
+calls of `parse_selection` and of `parse_names`, in CPU time of the calling thread (on a shared machine wall
+time mostly measures the other processes). The target is < 50 ms at 50,000 characters for every input.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ NAMES = ["ketchup bottle", "grey bin"]
 def _median_ms(fn, repeats: int) -> float:  # noqa: ANN001
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.thread_time()
         fn()
-        times.append((time.perf_counter() - t) * 1e3)
+        times.append((time.thread_time() - t) * 1e3)
     return statistics.median(times)
 
 
@@ -40,7 +41,7 @@ def bench_parse(chars: int = 50_000, repeats: int = 5) -> dict:
 def print_parse_table(res: dict, console) -> None:  # noqa: ANN001
     from rich.table import Table
 
-    table = Table(title=f"answer parser, {res['chars']:,} characters, median of {res['repeats']}")
+    table = Table(title=f"answer parser, {res['chars']:,} characters, median CPU ms of {res['repeats']}")
     for col in ("repeated unit", "parse_selection ms", "parse_names ms"):
         table.add_column(col, justify="right")
     for r in res["rows"]:

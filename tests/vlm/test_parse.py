@@ -234,7 +234,8 @@ def test_parse_names_reads_lists_exactly(names: list[str], fenced: bool) -> None
 # --------------------------------------------------------------------------------------------- time bounds
 # A looping VLM writes tens of thousands of the same character. The parser must stay linear: the target is
 # < 50 ms for 50,000 characters (`obeyed bench parse` prints the medians); the bound asserted here is 1 s,
-# twenty times the target, so it only catches super-linear behaviour (which took minutes on these inputs).
+# twenty times the target, in CPU time, so it only catches super-linear behaviour (which took minutes on
+# these inputs) and not a busy machine.
 LONG = 50_000
 SLOW_S = 1.0
 DEGENERATE = ["*", " ", "{", "[", "'", '"', "{a", "a ", "a:", "{x,", "x\n", "- *", "1", ": ", "{'", "\\", "`"]
@@ -245,9 +246,9 @@ def _worst_call_s(text: str) -> float:
 
     worst = 0.0
     for fn in (lambda: parse_selection(text, NAMES, VALID), lambda: parse_names(text)):
-        t = time.perf_counter()
+        t = time.thread_time()  # CPU time of this thread: other processes on a shared machine do not count
         fn()
-        worst = max(worst, time.perf_counter() - t)
+        worst = max(worst, time.thread_time() - t)
     return worst
 
 

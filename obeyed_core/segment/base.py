@@ -8,6 +8,7 @@ shift when the arm enters or leaves the view.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import cv2
@@ -54,6 +55,8 @@ def make_segmenter(spec: str, **kwargs: Any) -> Segmenter:
     if kind == "yolo":
         if not arg:
             raise ValueError("segmenter spec 'yolo' needs a weights file: yolo:PATH.pt")
+        if not Path(arg).expanduser().is_file():  # before importing ultralytics and torch (many seconds)
+            raise FileNotFoundError(f"segmenter yolo:{arg}: no such weights file (a .pt, or a model .yaml)")
         from obeyed_core.segment.yolo import YoloSegmenter
 
         return YoloSegmenter(arg, **kwargs)

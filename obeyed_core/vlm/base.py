@@ -8,6 +8,7 @@ for the sim oracle (stands in only because no VLM can run on the project's CPU-o
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -117,6 +118,8 @@ def make_vlm(spec: str) -> VlmClient:
         path = s[len("hf:") :]
         if not path:
             raise ValueError(f"VLM spec {spec!r} names no model folder; {SPEC_HELP}")
+        if not Path(path).expanduser().exists():  # before importing torch and transformers (many seconds)
+            raise FileNotFoundError(f"hf:{path}: no such model folder")
         from obeyed_core.vlm.hf import HfQwenVlm
 
         return HfQwenVlm(path)

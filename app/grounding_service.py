@@ -33,6 +33,7 @@ from fastapi import FastAPI, File, Form, HTTPException, UploadFile
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
+from app.errors import install_error_handlers
 from app.security import Access, install
 from app.upload_limits import UploadLimits
 from obeyed_core.geometry.depth import DepthBackend, make_depth
@@ -328,6 +329,7 @@ def create_service(*, segmenter: Segmenter | str = "tabletop", vlm: VlmClient | 
     app = FastAPI(title="OBEYED grounding service",
                   description="Perception grounding (OBEYED-VLA): set-of-mark VLM selection, cross-view "
                               "matching and masked colorized depth for a VLA policy.")
+    install_error_handlers(app)  # a NaN in a body is a 422 that serialises, not a 500
     sessions = _Sessions(lambda: PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg))
     app.state.sessions = sessions
     health = HealthResponse(ok=True, ready=True, segmenter=_label(seg_b, segmenter),

@@ -14,7 +14,7 @@ import numpy as np
 
 from obeyed_core.types import CameraFrame
 
-HF_EXTRA_HINT = "install the `hf` extra: pip install 'obeyed-studio[hf]'"
+HF_EXTRA_HINT = "install the `hf` extra: pip install -e '.[hf]' (transformers; torch 2.14.1 + torchvision 0.29.1)"
 
 
 @runtime_checkable
@@ -84,16 +84,14 @@ class DepthAnythingDepth:
     _torch: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        try:
-            import torch
-            import transformers
-        except ImportError as e:
-            raise ImportError(
-                f"depth backend 'depth-anything' needs transformers and torch: {HF_EXTRA_HINT}"
-            ) from e
+        from obeyed_core.extras import import_extra  # an ExtraError (a ValueError too) names the fix
+
+        torch = import_extra("torch", extra="hf", what="depth backend 'depth-anything'")
+        transformers = import_extra("transformers", extra="hf", what="depth backend 'depth-anything'")
         p = Path(self.path)
         if not p.is_dir():
-            raise FileNotFoundError(f"depth-anything: checkpoint folder not found: {self.path}")
+            raise FileNotFoundError(f"depth-anything: checkpoint folder not found: {self.path} (pass "
+                                    "depth-anything:PATH to a local Depth Anything V2 folder)")
         self._torch = torch
         self._model = transformers.AutoModelForDepthEstimation.from_pretrained(str(p)).to(self.device).eval()
         if (p / "preprocessor_config.json").exists():

@@ -1,20 +1,23 @@
 """YOLO11-seg proposals through ultralytics (the paper's segmenter), behind the optional `yolo` extra.
 
 ultralytics is AGPL-3.0, so it is imported only when this backend is built. Defaults are the paper's
-inference settings (REFERENCE §1): conf 0.6, NMS IoU 0.7, mask threshold 0.7, imgsz 960, retina masks.
-Classes: 0 `robot_arm`, 1 `object`, or by the names stored in the model when it has them.
+inference settings: conf 0.6, NMS IoU 0.7, mask threshold 0.7, retina masks, at the image size the model
+was trained at (the paper trains and infers at 960 px). Classes: 0 `robot_arm`, 1 `object`, or by the
+names stored in the model when it has them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from obeyed_core.extras import EXTRA_FIX, first_line, import_ultralytics
 from obeyed_core.types import CameraFrame, ProposalClass, Proposals
 
-YOLO_EXTRA_HINT = "install the `yolo` extra (AGPL-3.0): pip install 'obeyed-studio[yolo]'"
+YOLO_EXTRA_HINT = EXTRA_FIX["yolo"]
 _ROBOT_WORDS = ("robot", "arm", "gripper")
 _DEFAULT_NAMES = {0: "robot_arm", 1: "object"}
 
@@ -84,34 +87,43 @@ def results_to_proposals(result: Any, height: int, width: int, *, mask_threshold
 
 @dataclass
 class YoloSegmenter:
-    """ultralytics YOLO-seg weights at `path`, run with the paper's thresholds."""
+    """ultralytics YOLO-seg weights at `path`, run with the paper's thresholds.
+
+    `imgsz` None predicts at the size stored in the checkpoint (the size it was trained at).
+    """
 
     path: str
     conf: float = 0.6
     iou: float = 0.7
     mask_threshold: float = 0.7
-    imgsz: int = 960
+    imgsz: int | None = None
     retina_masks: bool = True
     device: str = "cpu"
     name: str = "yolo"
     _model: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        what = f"segmenter 'yolo:{self.path}'"
+        if not Path(self.path).is_file():  # ultralytics would try to download a bare name such as yolo11n-seg.pt
+            raise FileNotFoundError(f"{what}: no such weights file (train one with `obeyed train seg`)")
+        ultralytics = import_ultralytics(what)
         try:
-            from ultralytics import YOLO
-        except ImportError as e:
-            raise ImportError(f"segmenter 'yolo' needs ultralytics: {YOLO_EXTRA_HINT}") from e
-        self._model = YOLO(self.path)
+            self._model = ultralytics.YOLO(self.path)
+        except Exception as e:  # noqa: BLE001 - ultralytics raises many types for a file it cannot read
+            raise ValueError(f"{what}: not a YOLO checkpoint ultralytics can load ({first_line(e)})") from e
+        if getattr(self._model, "task", "segment") != "segment":
+            raise ValueError(f"{what}: a {self._model.task} model, not a segmentation (-seg) one")
         self.name = f"yolo:{self.path}"
 
     def segment(self, frame: CameraFrame, q: np.ndarray | None = None) -> Proposals:
+        size = {} if self.imgsz is None else {"imgsz": self.imgsz}
         results = self._model.predict(
             np.ascontiguousarray(frame.rgb[..., ::-1]),  # ultralytics reads numpy images as BGR
             conf=self.conf,
             iou=self.iou,
-            imgsz=self.imgsz,
             retina_masks=self.retina_masks,
             device=self.device,
             verbose=False,
+            **size,
         )
         return results_to_proposals(results[0], frame.height, frame.width, mask_threshold=self.mask_threshold)

@@ -1,11 +1,13 @@
 """Local transformers backend for Qwen3-VL checkpoints (``hf:PATH``), greedy decoding.
 
-The processor needs care on torchvision-free installs (REFERENCE §11): ``Qwen3VLProcessor`` insists on its
-video processor, which needs torchvision, and torchvision must stay uninstalled beside the CPU torch. We
-try ``AutoProcessor`` first and fall back to a subclass that leaves the video processor out only when
-AutoProcessor fails for that reason (or returns a bare tokenizer, which it does for a folder saved by that
-subclass); the fallback is logged. Images work through the same real code; videos are not supported then,
-which grounding never needs.
+The project's extras install torch 2.14.1 with torchvision 0.29.1, a pair that works together, so
+``AutoProcessor`` builds the full ``Qwen3VLProcessor``. A user's own environment may lack torchvision;
+``Qwen3VLProcessor`` then fails for want of its video processor, and only in that case we fall back to a
+subclass that leaves the video processor out (images go through the same real code; videos, which
+grounding never sends, are not supported), with a warning that says so. A torchvision that is installed but
+broken (built for another torch: "operator torchvision::nms does not exist") is an error naming the fix,
+not a fallback. A folder saved by that subclass loads as a bare tokenizer through AutoProcessor and is
+reloaded with the subclass too.
 
 transformers (and torch) are imported lazily: they are the optional ``hf`` extra.
 """
@@ -18,24 +20,32 @@ from typing import Any
 
 import numpy as np
 
+from obeyed_core.extras import import_extra
 from obeyed_core.vlm.base import ImagePart, Message, VlmError
 
 log = logging.getLogger(__name__)
 
-HF_EXTRA_HINT = "the hf: VLM backend needs the 'hf' extra: pip install 'obeyed-studio[hf]' (transformers)"
+WHAT = "the hf: VLM backend"
 
 
 def _import_transformers() -> Any:
-    try:
-        import torch  # noqa: F401
-        import transformers
-    except ImportError as e:
-        raise ImportError(f"{HF_EXTRA_HINT} ({e})") from e
-    return transformers
+    """transformers and torch, or an ExtraError (a ValueError too: one CLI line) naming the `hf` extra."""
+    import_extra("torch", extra="hf", what=WHAT)
+    return import_extra("transformers", extra="hf", what=WHAT)
+
+
+def _torchvision_installed() -> bool:
+    """True when torchvision is present and imports; an installed but broken one is an ExtraError."""
+    import importlib.util
+
+    if importlib.util.find_spec("torchvision") is None:
+        return False
+    import_extra("torchvision", extra="hf", what=WHAT)
+    return True
 
 
 def image_only_processor_class() -> type:
-    """Qwen3VLProcessor without its video processor (REFERENCE §11).
+    """Qwen3VLProcessor without its video processor, for environments without torchvision.
 
     ProcessorMixin reads its sub-processors from the ``__init__`` signature, so the subclass signature
     omits ``video_processor`` and passes None up; everything else is the real Qwen3-VL processing code.
@@ -56,16 +66,18 @@ def image_only_processor_class() -> type:
 
 
 def load_processor(path: str) -> Any:
-    """AutoProcessor, or the image-only subclass when torchvision's absence breaks AutoProcessor."""
+    """AutoProcessor, or the image-only subclass when torchvision is not installed."""
     transformers = _import_transformers()
+    has_torchvision = _torchvision_installed()
     try:
         proc = transformers.AutoProcessor.from_pretrained(path)
     except ImportError as e:
-        if "torchvision" not in str(e).lower():
+        if has_torchvision or "torchvision" not in str(e).lower():
             raise
         log.warning(
-            "hf:%s: AutoProcessor needs torchvision for the Qwen3-VL video processor (%s); using the "
-            "image-only Qwen3VLProcessor subclass instead (images work, videos do not)",
+            "hf:%s: torchvision is not installed in this environment and the Qwen3-VL video processor needs "
+            "it (%s); using the image-only Qwen3VLProcessor subclass (images work, videos do not). "
+            "Install the `hf` extra, which brings torchvision 0.29.1, for the full processor",
             path,
             next((line for line in str(e).splitlines() if line.strip()), type(e).__name__),
         )
@@ -103,7 +115,8 @@ class HfQwenVlm:
         self.model = transformers.Qwen3VLForConditionalGeneration.from_pretrained(path, dtype=dtype)
         self.model.to(self.device).eval()
         tok = self.processor.tokenizer
-        # Passed explicitly (REFERENCE §11): generation stops at the chat turn end, not at max length only.
+        # Passed explicitly: Qwen3-VL checkpoints end a chat turn with <|im_end|>, which is not always the
+        # generation config's eos; without it generation stops at max length only.
         im_end = tok.convert_tokens_to_ids("<|im_end|>")
         eos = [im_end] if im_end is not None and im_end != tok.unk_token_id else []
         gen_eos = self.model.generation_config.eos_token_id

@@ -1,7 +1,10 @@
 """`obeyed doctor`: what this machine has of what OBEYED Studio needs, and how to fix what is missing.
 
-Rendering is probed in a subprocess: a failed Vulkan device can take the process down with it
-(REFERENCE §8), and the probe must report, not crash.
+Each check imports and calls what it reports on, in a subprocess with a timeout: a failed Vulkan device can
+take the process down with it, and a broken binary stack (a torchvision built for another torch raises
+"operator torchvision::nms does not exist" on import) must be reported, never crash doctor or hang it.
+A probe counts as passed only when it exits 0 and prints its final `PROBE OK` line; an extra that is
+installed but fails its probe is BROKEN (exit status 1), one that is absent is optional.
 """
 
 from __future__ import annotations
@@ -11,7 +14,10 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+
+from obeyed_core.extras import EXTRA_FIX
 
 SETUP_FIX = "run scripts/setup.sh (it installs system packages and the .venv)"
 
@@ -23,12 +29,23 @@ class Check:
     detail: str
     fix: str = ""
     required: bool = True
+    broken: bool = False  # installed, but its probe failed
+
+    @property
+    def status(self) -> str:
+        if self.ok:
+            return "ok"
+        if self.broken:
+            return "BROKEN"
+        return "MISSING" if self.required else "optional"
 
 
 def _run(cmd: list[str], timeout: float = 120.0) -> tuple[int, str]:
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    except (OSError, subprocess.TimeoutExpired) as e:
+    except subprocess.TimeoutExpired:
+        return 1, f"probe timed out after {timeout:.0f} s (a hung import, or a very busy machine: retry)"
+    except OSError as e:
         return 1, str(e)
     return p.returncode, (p.stdout + p.stderr).strip()
 
@@ -40,7 +57,7 @@ def check_mesa() -> Check:
     major_minor = tuple(int(x) for x in out.split(".")[:2] if x.isdigit())
     ok = major_minor >= (24, 3)
     return Check("Mesa lavapipe (Vulkan ICD)", ok, f"mesa-vulkan-drivers {out}",
-                 "" if ok else "apt-get install -t bookworm-backports mesa-vulkan-drivers (REFERENCE §8)")
+                 "" if ok else "apt-get install -t bookworm-backports mesa-vulkan-drivers (lavapipe needs >= 24.3)")
 
 
 _RENDER_PROBE = """
@@ -100,30 +117,79 @@ def check_module(name: str, what: str, fix: str, required: bool) -> Check:
     return Check(what, found, version or "not installed", "" if found else fix, required)
 
 
+PROBE_OK = "PROBE OK"
+
+#: What each extra's probe imports and calls; the last line prints PROBE_OK only when all of it worked.
+EXTRA_PROBES: dict[str, str] = {
+    "yolo": """
+import os, tempfile
+import torch, torchvision
+from torchvision.ops import nms
+keep = nms(torch.tensor([[0., 0., 10., 10.], [1., 1., 10., 10.], [20., 20., 30., 30.]]),
+           torch.tensor([0.9, 0.8, 0.7]), 0.5)
+assert keep.tolist() == [0, 2], f"torchvision nms gave {keep.tolist()}"
+from obeyed_core.extras import configure_offline
+configure_offline(os.environ.get("YOLO_CONFIG_DIR") or None)
+import ultralytics
+from ultralytics import YOLO
+m = YOLO("yolo11n-seg.yaml")  # the architecture file: built offline, no download
+with torch.inference_mode():
+    m.model.eval()(torch.zeros(1, 3, 64, 64))
+print("torch", torch.__version__, "torchvision", torchvision.__version__, "ultralytics", ultralytics.__version__)
+""",
+    "hf": """
+import torch, transformers
+from transformers.models.qwen3_vl.processing_qwen3_vl import Qwen3VLProcessor
+from transformers.models.qwen3_vl.video_processing_qwen3_vl import Qwen3VLVideoProcessor
+from transformers.models.qwen3_vl.modeling_qwen3_vl import Qwen3VLForConditionalGeneration
+assert Qwen3VLVideoProcessor.__module__.endswith("video_processing_qwen3_vl")
+print("transformers", transformers.__version__, "torch", torch.__version__, "(Qwen3-VL processor classes)")
+""",
+    "ray": """
+import ray
+print("ray", ray.__version__)
+""",
+}  # fmt: skip
+
+EXTRA_NAMES = {"yolo": "extra yolo: torchvision nms + ultralytics model build (AGPL-3.0)",
+               "hf": "extra hf: transformers Qwen3-VL processor", "ray": "extra ray: Ray cluster batch grounding"}
+EXTRA_MODULES = {"yolo": "ultralytics", "hf": "transformers", "ray": "ray"}
+
+
+def check_extra(extra: str, *, timeout: float = 120.0) -> Check:
+    """Run the extra's probe in a subprocess: ok only when it exits 0 and prints PROBE_OK."""
+    name, fix = EXTRA_NAMES[extra], EXTRA_FIX[extra]
+    if importlib.util.find_spec(EXTRA_MODULES[extra]) is None:
+        return Check(name, False, "not installed", fix, required=False)
+    rc, out = _run([sys.executable, "-c", EXTRA_PROBES[extra] + f"\nprint({PROBE_OK!r})\n"], timeout=timeout)
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    if rc == 0 and lines and lines[-1] == PROBE_OK:
+        return Check(name, True, lines[-2] if len(lines) > 1 else "ok", required=False)
+    why = next((ln for ln in reversed(lines) if "rror" in ln or "timed out" in ln),
+               lines[-1] if lines else f"exit {rc}")
+    return Check(name, False, why[:200], fix, required=False, broken=True)
+
+
 def run_checks(*, with_sim: bool = True) -> list[Check]:
     checks = [
         Check("Python >= 3.11", sys.version_info >= (3, 11), sys.version.split()[0], "install Python 3.11+"),
         check_mesa(),
-        check_render(),
     ]
-    if with_sim:
-        checks.append(check_sim())
-    checks += [
-        check_browser(),
-        check_module("playwright", "playwright (browser tests)", "pip install -e .[dev]", True),
-        check_module("viser", "viser (studio UI)", SETUP_FIX, True),
-        check_module("fastapi", "fastapi (studio + service)", SETUP_FIX, True),
-        check_module("transformers", "extra hf: transformers (Qwen3-VL, Depth Anything)",
-                     "pip install -e .[hf]", False),
-        check_module("ultralytics", "extra yolo: ultralytics (AGPL-3.0)", "pip install -e .[yolo]", False),
-        check_module("ray", "extra ray: Ray cluster batch grounding", "pip install -e .[ray]", False),
-        check_module("openpi_client", "openpi-client (compat tests)",
-                     "pip install --no-deps openpi-client==0.1.2", False),
-    ]
-    if importlib.util.find_spec("torchvision") is not None:
-        checks.append(Check("torchvision absent (REFERENCE §11)", False, "torchvision is installed",
-                            "pip uninstall torchvision: beside CPU torch it breaks transformers' image processors",
-                            required=False))
+    with ThreadPoolExecutor(max_workers=4) as pool:  # the probes are subprocesses: run them side by side
+        slow = [pool.submit(check_render)]
+        if with_sim:
+            slow.append(pool.submit(check_sim))
+        extras = [pool.submit(check_extra, e) for e in ("yolo", "hf", "ray")]
+        checks += [f.result() for f in slow]
+        checks += [
+            check_browser(),
+            check_module("playwright", "playwright (browser tests)", "pip install -e .[dev]", True),
+            check_module("viser", "viser (studio UI)", SETUP_FIX, True),
+            check_module("fastapi", "fastapi (studio + service)", SETUP_FIX, True),
+        ]
+        checks += [f.result() for f in extras]
+    checks.append(check_module("openpi_client", "openpi-client (compat tests)",
+                               "pip install --no-deps openpi-client==0.1.2", False))
     return checks
 
 
@@ -135,12 +201,17 @@ def print_report(checks: list[Check]) -> int:
     for col in ("check", "status", "detail", "fix"):
         table.add_column(col)
     for c in checks:
-        status = "[green]ok[/]" if c.ok else ("[red]MISSING[/]" if c.required else "[yellow]optional[/]")
-        table.add_row(c.name, status, c.detail, c.fix)
+        colour = {"ok": "green", "optional": "yellow"}.get(c.status, "red")
+        table.add_row(c.name, f"[{colour}]{c.status}[/]", c.detail, c.fix)
     Console().print(table)
     missing = [c.name for c in checks if c.required and not c.ok]
-    if missing:
-        print("required parts missing: " + ", ".join(missing))
+    broken = [c.name for c in checks if c.broken]
+    for c in checks:
+        if not c.ok and c.fix:
+            print(f"fix {c.name}: {c.fix}")
+    if missing or broken:
+        print("; ".join(filter(None, ["required parts missing: " + ", ".join(missing) if missing else "",
+                                      "installed but broken: " + ", ".join(broken) if broken else ""])))
         return 1
     print("all required parts present")
     return 0

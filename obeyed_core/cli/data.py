@@ -23,15 +23,21 @@ def cmd_export_seg(args: argparse.Namespace) -> int:
 
 
 def cmd_train_seg(args: argparse.Namespace) -> int:
-    from obeyed_core.train import MissingExtraError, train_seg
+    from obeyed_core.train import train_seg
 
     try:
         res = train_seg(args.data, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
-                        optimizer=args.optimizer, device=args.device, project=args.project, name=args.name)
-    except MissingExtraError as e:
-        raise common.CliError(str(e)) from None
+                        workers=args.workers, optimizer=args.optimizer, device=args.device,
+                        project=args.project, name=args.name, resume=args.resume, hours=args.hours)
+    except KeyboardInterrupt:
+        print(f"obeyed: interrupted; continue with the same --project / --name and --resume "
+              f"({args.project / args.name / 'weights' / 'last.pt'})", file=sys.stderr)
+        return 130
     common.json_line({"save_dir": str(res.save_dir), "best": str(res.best) if res.best else None,
-                      "last": str(res.last) if res.last else None})
+                      "last": str(res.last) if res.last else None,
+                      "model_card": str(res.card) if res.card else None,
+                      "mask_mAP50": res.metrics.get("metrics/mAP50(M)"),
+                      "mask_mAP50_95": res.metrics.get("metrics/mAP50-95(M)")})
     return 0
 
 
@@ -77,13 +83,20 @@ def register(commands: Commands) -> None:
     p.add_argument("--no-progress", action="store_true")
 
     p = commands.add("seg", cmd_train_seg, group="train",
-                     help="fine-tune YOLO11-seg on an export (optional `yolo` extra, AGPL-3.0)")
+                     help="train YOLO11-seg on an export (optional `yolo` extra, AGPL-3.0)")
     p.add_argument("--data", required=True, type=Path, help="an export folder or its data.yaml")
-    p.add_argument("--model", default="yolo11n-seg.yaml", help="a .yaml (random init) or a local .pt")
-    p.add_argument("--epochs", type=int, default=5)
-    p.add_argument("--imgsz", type=int, default=960)
-    p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--optimizer", default="AdamW")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--model", default=None,
+                   help="a .yaml (random init) or a local .pt to fine-tune (default: yolo11l-seg.yaml on a GPU, "
+                        "yolo11n-seg.yaml on CPU)")
+    p.add_argument("--epochs", type=int, default=None, help="default 5 on a GPU (the paper's), 30 on CPU")
+    p.add_argument("--imgsz", type=int, default=None, help="default 960 on a GPU (the paper's), 416 on CPU")
+    p.add_argument("--batch", type=int, default=None, help="default 16 on a GPU (the paper's), 8 on CPU")
+    p.add_argument("--hours", type=float, default=None,
+                   help="time budget: ultralytics fits the epoch count to it (overrides --epochs)")
+    p.add_argument("--workers", type=int, default=None, help="data loader workers (default 8 GPU, 2 CPU)")
+    p.add_argument("--optimizer", default=None, help="default AdamW")
+    p.add_argument("--device", default="auto", help="auto (first GPU, else cpu) | cpu | 0 | 0,1 ...")
     p.add_argument("--project", type=Path, default=Path("runs/seg"))
     p.add_argument("--name", default="train")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in --project/--name from its weights/last.pt")

@@ -411,11 +411,16 @@ def test_train_seg_passes_the_paper_settings_offline(corrected: Path, tmp_path: 
     fake.YOLO = FakeYOLO  # type: ignore[attr-defined]
     fake.settings = FakeSettings()  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "ultralytics", fake)
-    res = train_seg(tmp_path / "y", project=tmp_path / "runs")
+    res = train_seg(tmp_path / "y", project=tmp_path / "runs", device="0", name="gpu")
     kw = seen["train"]
     assert isinstance(kw, dict)
     got = (kw["epochs"], kw["imgsz"], kw["batch"], kw["optimizer"], kw["device"])
-    assert got == (5, 960, 16, "AdamW", "cpu")
+    assert got == (5, 960, 16, "AdamW", "0") and seen["model"] == "yolo11l-seg.yaml"  # the paper's, on a GPU
+    res = train_seg(tmp_path / "y", project=tmp_path / "runs", device="cpu")
+    kw = seen["train"]
+    assert isinstance(kw, dict)
+    got = (kw["epochs"], kw["imgsz"], kw["batch"], kw["workers"], kw["optimizer"], kw["device"])
+    assert got == (30, 416, 8, 2, "AdamW", "cpu")  # what a 2-core CPU trains in reasonable time
     assert all(kw[k] == v for k, v in PAPER_AUGMENTATION.items())
     assert kw["data"] == str((tmp_path / "y" / "data.yaml").resolve())
     assert seen["model"] == "yolo11n-seg.yaml" and seen["task"] == "segment"
@@ -427,4 +432,6 @@ def test_train_seg_passes_the_paper_settings_offline(corrected: Path, tmp_path: 
     assert res.best == tmp_path / "runs" / "train" / "weights" / "best.pt"
     assert res.metrics == {"metrics/mAP50(M)": 0.5}
     with pytest.raises(FileNotFoundError, match="checkpoint"):
-        train_seg(tmp_path / "y", model="yolo11l-seg.pt", project=tmp_path / "runs")
+        train_seg(tmp_path / "y", model="yolo11l-seg.pt", project=tmp_path / "runs", name="other")
+    with pytest.raises(FileExistsError, match="--resume"):
+        train_seg(tmp_path / "y", project=tmp_path / "runs")

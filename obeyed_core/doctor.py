@@ -36,7 +36,7 @@ class Check:
         if self.ok:
             return "ok"
         if self.broken:
-            return "BROKEN"
+            return "TIMEOUT" if "timed out" in self.detail else "BROKEN"
         return "MISSING" if self.required else "optional"
 
 
@@ -156,8 +156,11 @@ EXTRA_NAMES = {"yolo": "extra yolo: torchvision nms + ultralytics model build (A
 EXTRA_MODULES = {"yolo": "ultralytics", "hf": "transformers", "ray": "ray"}
 
 
-def check_extra(extra: str, *, timeout: float = 120.0) -> Check:
-    """Run the extra's probe in a subprocess: ok only when it exits 0 and prints PROBE_OK."""
+def check_extra(extra: str, *, timeout: float = 300.0) -> Check:
+    """Run the extra's probe in a subprocess: ok only when it exits 0 and prints PROBE_OK.
+
+    On an idle 2-core machine each probe takes about 10 s; the timeout allows for a busy one.
+    """
     name, fix = EXTRA_NAMES[extra], EXTRA_FIX[extra]
     if importlib.util.find_spec(EXTRA_MODULES[extra]) is None:
         return Check(name, False, "not installed", fix, required=False)

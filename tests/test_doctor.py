@@ -55,7 +55,7 @@ def test_a_probe_that_does_not_finish_is_not_ok(tmp_path: Path, monkeypatch) -> 
     assert doctor.check_extra("ray", timeout=60).status == "BROKEN"
     _shadow(monkeypatch, _fake_packages(tmp_path / "hang", {"ray/__init__.py": "import time\ntime.sleep(30)\n"}))
     c = doctor.check_extra("ray", timeout=2)
-    assert c.status == "BROKEN" and "timed out" in c.detail
+    assert c.status == "TIMEOUT" and c.broken and not c.ok and "timed out" in c.detail
 
 
 def test_an_absent_extra_is_optional_and_names_its_install(monkeypatch) -> None:  # noqa: ANN001

@@ -307,10 +307,12 @@ def test_yolo_empty_and_letterboxed_results() -> None:
         results_to_proposals(_yolo_result(), 120, 160)
 
 
-def test_missing_ultralytics_names_the_yolo_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_missing_ultralytics_names_the_yolo_extra(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:  # noqa: ANN001
+    weights = tmp_path / "best.pt"
+    weights.write_bytes(b"x")  # checked first: ultralytics would try to download a missing name
     monkeypatch.setitem(sys.modules, "ultralytics", None)
-    with pytest.raises(ImportError, match=r"obeyed-studio\[yolo\]"):
-        make_segmenter("yolo:weights/best.pt")
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[yolo\]'"):
+        make_segmenter(f"yolo:{weights}")
 
 
 def test_make_segmenter_specs() -> None:

@@ -239,6 +239,8 @@ class PerceptionGrounder:
         elif force or regrounded or wrist.selection is None or fire_w:
             wrist_sel = (self._ground_single(obs.wrist, props["wrist"]) if single
                          else self._ground_crossview(obs.base, props["base"], base_sel, obs.wrist, props["wrist"]))
+            if wrist.selection is not None and not single:  # no reference crop for what the base cannot see
+                wrist_sel = _carry_hidden(wrist_sel, base_sel, wrist.selected.carry(track_ids["wrist"]))
             wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
             regrounded = True
         else:
@@ -331,8 +333,8 @@ class _Done:
 def _carry_hidden(projected: Selection, base_sel: Selection, tracked: Selection) -> Selection:
     """Names hidden in the base view (the arm in front of a held object) keep their tracked wrist marks.
 
-    There is nothing to project when the base view cannot see an object, but the wrist view still can:
-    the object the gripper carries is the clearest thing in it.
+    There is nothing to project (geometric) and no reference crop to show (vlm) when the base view cannot
+    see an object, but the wrist view still can: the object the gripper carries is the clearest thing in it.
     """
     marks, carried = dict(projected.marks), False
     for n, ms in projected.marks.items():
@@ -340,7 +342,7 @@ def _carry_hidden(projected: Selection, base_sel: Selection, tracked: Selection)
             marks[n], carried = tracked.marks[n], True
     if not carried:
         return projected
-    return Selection(marks, source="geometric+tracked", confidence=projected.confidence)
+    return Selection(marks, source=f"{projected.source}+tracked", confidence=projected.confidence, raw=projected.raw)
 
 
 def _merge(new: Selection, tracked: Selection, prefer_tracked: set[str]) -> Selection:

@@ -9,8 +9,7 @@ from obeyed_core.eval.grounding import gt_mask, iou, target_mask
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.sim.ik import solve_ik, tcp_pose
 from obeyed_core.sim.scenarios import sample_scenario
-
-pytestmark = pytest.mark.sim
+from obeyed_core.types import CameraFrame, Observation, Proposals
 
 
 def _observe(world, protocol: str, seed: int, **kw):  # noqa: ANN001, ANN202
@@ -27,6 +26,7 @@ def _ground(obs, instruction: str, **cfg):  # noqa: ANN001, ANN202
         g.close()
 
 
+@pytest.mark.sim
 def test_two_stage_selects_target_and_bin_and_masks_the_rest(sim_world) -> None:  # noqa: ANN001
     sc, obs = _observe(sim_world, "distractors", seed=11, k=4)
     _, g = _ground(obs, sc.instruction)
@@ -47,6 +47,7 @@ def test_two_stage_selects_target_and_bin_and_masks_the_rest(sim_world) -> None:
     assert g.vlm_label == "sim oracle"
 
 
+@pytest.mark.sim
 def test_absent_target_is_rejected_with_a_reason(sim_world) -> None:  # noqa: ANN001
     sc, obs = _observe(sim_world, "absent", seed=5)
     _, g = _ground(obs, sc.instruction)
@@ -55,6 +56,7 @@ def test_absent_target_is_rejected_with_a_reason(sim_world) -> None:  # noqa: AN
     assert not g.base.selection.marks[g.names[0]]
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_spatial_reference_picks_the_right_object(sim_world, seed: int) -> None:  # noqa: ANN001
     sc, obs = _observe(sim_world, "spatial", seed=seed)
@@ -63,6 +65,7 @@ def test_spatial_reference_picks_the_right_object(sim_world, seed: int) -> None:
     assert iou(target_mask(g.base, g.names), gt_mask(obs.base, sc.target)) > 0.95, (sc.spatial, sc.target)
 
 
+@pytest.mark.sim
 def test_gate_keeps_vlm_calls_flat_on_a_static_scene(sim_world) -> None:  # noqa: ANN001
     sc, obs = _observe(sim_world, "distractors", seed=3, k=7)
     grounder = PerceptionGrounder(config=GrounderConfig(crossview="vlm"))
@@ -86,6 +89,7 @@ def test_gate_keeps_vlm_calls_flat_on_a_static_scene(sim_world) -> None:  # noqa
         ungated.close()
 
 
+@pytest.mark.sim
 def test_geometric_crossview_covers_target_in_wrist_view(sim_world) -> None:  # noqa: ANN001
     sc, _ = _observe(sim_world, "distractors", seed=21, k=4)
     # Hover the gripper above the target so it fills the wrist view (no VLM, no ground truth used).
@@ -107,6 +111,7 @@ def test_geometric_crossview_covers_target_in_wrist_view(sim_world) -> None:  # 
     assert gv.vlm_calls == 3
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("mode", ["single-stage", "rgb-only", "single-stage-rgb", "none"])
 def test_ablation_modes(sim_world, mode: str) -> None:  # noqa: ANN001
     sc, obs = _observe(sim_world, "distractors", seed=8, k=1)
@@ -119,3 +124,70 @@ def test_ablation_modes(sim_world, mode: str) -> None:  # noqa: ANN001
     if "rgb" in mode:
         assert np.array_equal(g.base.image[keep], obs.base.rgb[keep])
     assert not g.base.image[~keep].any()
+
+
+# --- synthetic proposals, no SAPIEN: the gate and the cross-view carry over a scripted sequence -------------
+SW, SH = 160, 120
+
+
+def _box(x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    m = np.zeros((SH, SW), bool)
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def _frame() -> CameraFrame:
+    rgb = np.full((SH, SW, 3), 90, np.uint8)
+    return CameraFrame(rgb=rgb, K=np.eye(3), T_world_cam=np.eye(4), depth=np.ones((SH, SW), np.float32))
+
+
+OBS = Observation(base=_frame(), wrist=_frame(), q=np.zeros(7), instruction="put the mustard bottle in the grey bin")
+
+
+class _Scripted:
+    """A segmenter that returns prepared proposals per view, one list entry per cycle."""
+
+    name = "scripted"
+
+    def __init__(self, base: list[list[tuple]], wrist: list[list[tuple]]) -> None:
+        self.seq = {"base": base, "wrist": wrist}
+        self.cycle = {"base": 0, "wrist": 0}
+
+    def segment(self, frame: CameraFrame, q=None) -> Proposals:  # noqa: ANN001
+        view = "base" if frame is OBS.base else "wrist"
+        items = self.seq[view][min(self.cycle[view], len(self.seq[view]) - 1)]
+        self.cycle[view] += 1
+        if not items:
+            return Proposals.empty(SH, SW)
+        return Proposals(np.stack([m for m, _, _ in items]), [c for _, c, _ in items],
+                         np.ones(len(items), np.float32), [lab for _, _, lab in items])
+
+
+def _run(seg: _Scripted, cycles: int, crossview: str = "vlm") -> list:
+    g = PerceptionGrounder(segmenter=seg, vlm="oracle", depth="sensor",
+                           config=GrounderConfig(crossview=crossview, parallel_depth=False))
+    try:
+        out = [g.start(OBS.instruction, OBS)]
+        out += [g.step(OBS) for _ in range(cycles - 1)]
+        return out
+    finally:
+        g.close()
+
+
+TARGET_B, BIN_B, ARM_B = _box(20, 60, 40, 90), _box(100, 60, 150, 110), _box(10, 0, 50, 95)
+TARGET_W, ARM_W = _box(30, 20, 130, 110), _box(60, 80, 100, 120)
+
+
+def test_wrist_keeps_the_held_target_when_a_regrounding_happens_while_the_base_cannot_see_it() -> None:
+    """The grasp: the arm hides the target from the base camera, a distractor enters the wrist view (the gate
+    fires, the cross-view prompt runs again) and the target, filling the wrist image, must stay selected."""
+    base0 = [(TARGET_B, "object", "mustard bottle"), (BIN_B, "object", "grey bin")]
+    base_hidden = [(BIN_B, "object", "grey bin"), (ARM_B, "robot_arm", "robot_arm")]
+    wrist0 = [(TARGET_W, "object", "mustard bottle"), (ARM_W, "robot_arm", "robot_arm")]
+    wrist_new = [*wrist0[:1], (_box(0, 0, 20, 15), "object", "spam tin"), wrist0[1]]
+    seg = _Scripted(base=[base0, base0, base_hidden], wrist=[wrist0, wrist0, wrist0, wrist_new])
+    out = _run(seg, 8)
+    fired = [i for i, g in enumerate(out) if g.regrounded]
+    assert fired[0] == 0 and len(fired) >= 2, "the new distractor makes the gate fire"
+    for i, g in enumerate(out):
+        assert g.wrist.selection.marks["mustard bottle"] == [1], (i, g.wrist.selection, g.gate_reason)

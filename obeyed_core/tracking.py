@@ -85,6 +85,9 @@ class MaskTracker:
         fragment_overlap: share of a leftover proposal inside a matched track's previous mask that makes it
             a fragment of that track.
         occlusion_overlap: share of a lost track's last mask under the current arm mask that makes it occluded.
+        jump_radii: furthest a track seen last cycle may jump (centre distance, in its own radii) and still
+            continue with a leftover proposal of similar size (second association pass).
+        jump_area_ratio: largest area ratio (either way) between that proposal and the track.
         stride: pixel subsampling for IoU computation.
     """
 
@@ -93,6 +96,8 @@ class MaskTracker:
     max_occluded: int = 300
     fragment_overlap: float = 0.6
     occlusion_overlap: float = 0.5
+    jump_radii: float = 2.0
+    jump_area_ratio: float = 2.0
     stride: int = 2
     tracks: dict[int, Track] = field(default_factory=dict)
     cycle: int = 0
@@ -165,6 +170,7 @@ class MaskTracker:
                     if share >= self.fragment_overlap:
                         ids[i] = tid
                         matched_tracks[tid].append(i)
+            self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
         for i in obj_idx:
             if ids[i] is None:
                 tid = self._new_track(
@@ -179,6 +185,31 @@ class MaskTracker:
         out = [int(t) for t in ids if t is not None]
         assert len(out) == n, "every proposal gets a track id"
         return out
+
+    def _match_jumps(self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
+                     matched: dict[int, list[int]], p_area: np.ndarray, p_cent: np.ndarray,
+                     t_area: np.ndarray) -> None:
+        """Second pass: a track seen last cycle and a leftover proposal of a similar size near its predicted
+        centre are one object that moved further than its own size allows IoU to follow (a small object
+        dropped into the bin, or a newly born track with no velocity yet). Hungarian on centre distance in
+        track radii; at most `jump_radii` radii, area ratio at most `jump_area_ratio`."""
+        rows = [r for r, i in enumerate(obj_idx) if ids[i] is None and p_area[i] > 0]
+        cols = [c for c, t in enumerate(obj_tracks) if t.id not in matched and t.missing == 0 and t_area[c] > 0]
+        if not rows or not cols:
+            return
+        s2 = float(self.stride**2)
+        radius = np.sqrt(t_area[cols] * s2 / np.pi)
+        pred = np.stack([obj_tracks[c].centroid + obj_tracks[c].velocity for c in cols])
+        cent = p_cent[[obj_idx[r] for r in rows]]
+        dist = np.linalg.norm(cent[:, None, :] - pred[None, :, :], axis=2) / radius[None, :]
+        ratio = p_area[[obj_idx[r] for r in rows]][:, None] / t_area[cols][None, :]
+        ok = (dist <= self.jump_radii) & (ratio <= self.jump_area_ratio) & (ratio >= 1 / self.jump_area_ratio)
+        cost = np.where(ok, dist, 1e6)
+        for r, c in zip(*linear_sum_assignment(cost), strict=True):
+            if ok[r, c]:
+                i, tid = obj_idx[rows[r]], obj_tracks[cols[c]].id
+                ids[i] = tid
+                matched[tid] = [i]
 
     def _advance(
         self,

@@ -208,3 +208,19 @@ def test_gate_reports_a_dead_selected_track() -> None:
     assert a not in tr.tracks
     fire, reason = gate.check(tr)
     assert fire and "lost" in reason
+
+
+def test_a_small_object_dropped_fast_keeps_its_track_but_a_far_or_different_object_does_not() -> None:
+    """A 10 px object falling faster and faster has IoU < 0.2 with its last mask; it is still the same object."""
+    tr = MaskTracker()
+    first = tr.update(props((disc(100, 40, r=10), "object"), (C, "object")))[0]
+    for y in (58, 80, 105, 135):  # born with no velocity, then faster than IoU can follow
+        assert tr.update(props((disc(100, y, r=10), "object"), (C, "object")))[0] == first
+    assert tr.tracks[first].missing == 0
+    # Too far (more than two radii from the predicted centre), or four times the area: a different object.
+    tr2 = MaskTracker()
+    a = tr2.update(props((disc(100, 40, r=10), "object"),))[0]
+    assert tr2.update(props((disc(100, 100, r=10), "object"),))[0] != a
+    tr3 = MaskTracker()
+    a = tr3.update(props((disc(100, 40, r=10), "object"),))[0]
+    assert tr3.update(props((disc(100, 65, r=20), "object"),))[0] != a

@@ -69,6 +69,8 @@ class _ViewState:
 
     def remember(self, sel: Selection, track_ids: list[int], props: Proposals) -> None:
         """Take `sel` as the grounded selection and the current tracks as known to the gate."""
+        groups = [[m - 1 for m in ms if 1 <= m <= len(props)] for ms in sel.marks.values()]
+        track_ids = self.tracker.separate(track_ids, props, groups)
         self.selected.start(sel, track_ids, props)
         self.gate.reset(self.tracker, self.selected.selected_tracks)
         self.selection = sel

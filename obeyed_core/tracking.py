@@ -159,6 +159,9 @@ class MaskTracker:
                 if iou[r, c] >= self.iou_threshold:
                     ids[obj_idx[r]] = obj_tracks[c].id
                     matched_tracks.setdefault(obj_tracks[c].id, []).append(obj_idx[r])
+            # A leftover that can continue its own track is not a fragment of a neighbour (an object dropped
+            # onto the bin lands on pixels the bin had a cycle ago): the jump pass comes first.
+            self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
             # Leftovers mostly inside a matched track's predicted mask are fragments of it.
             col_of = {t.id: j for j, t in enumerate(obj_tracks)}
             for r, i in enumerate(obj_idx):
@@ -170,7 +173,6 @@ class MaskTracker:
                     if share >= self.fragment_overlap:
                         ids[i] = tid
                         matched_tracks[tid].append(i)
-            self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
         for i in obj_idx:
             if ids[i] is None:
                 tid = self._new_track(
@@ -185,6 +187,34 @@ class MaskTracker:
         out = [int(t) for t in ids if t is not None]
         assert len(out) == n, "every proposal gets a track id"
         return out
+
+    def separate(self, track_ids: Sequence[int], proposals: Proposals, groups: Sequence[Sequence[int]]) -> list[int]:
+        """Proposals the grounder gave to different names cannot be one object: the track ids, corrected.
+
+        `groups` are 0-based proposal indices per name. Where a later group shares a track with an earlier
+        one (fragment matching merged, say, a released object with the bin it fell onto), its proposals move
+        to a new track of their own and their pixels leave the old track's mask.
+        """
+        ids = [int(t) for t in track_ids]
+        owner: dict[int, int] = {}
+        for g, idx in enumerate(groups):
+            clash = sorted({ids[i] for i in idx if owner.get(ids[i], g) != g})
+            for tid in clash:
+                moved = [i for i in idx if ids[i] == tid]
+                mask = np.any(proposals.masks[moved], axis=0)
+                ys, xs = np.nonzero(mask)
+                new = self._new_track(proposals.classes[moved[0]], proposals.labels[moved[0]], mask,
+                                      np.array([xs.mean(), ys.mean()]) if len(xs) else np.zeros(2))
+                self.tracks[new].hits = self.tracks[new].streak = 1
+                old = self.tracks.get(tid)
+                if old is not None:
+                    old.mask, old.small = old.mask & ~mask, None
+                for i in moved:
+                    ids[i] = new
+                owner[new] = g
+            for i in idx:
+                owner.setdefault(ids[i], g)
+        return ids
 
     def _match_jumps(self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
                      matched: dict[int, list[int]], p_area: np.ndarray, p_cent: np.ndarray,

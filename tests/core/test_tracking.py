@@ -224,3 +224,29 @@ def test_a_small_object_dropped_fast_keeps_its_track_but_a_far_or_different_obje
     tr3 = MaskTracker()
     a = tr3.update(props((disc(100, 40, r=10), "object"),))[0]
     assert tr3.update(props((disc(100, 65, r=20), "object"),))[0] != a
+
+
+def test_an_object_dropped_onto_a_neighbours_old_pixels_is_not_its_fragment() -> None:
+    """Released over the bin, the object falls onto pixels that were the bin's a cycle ago."""
+    tr = MaskTracker()
+    bin_ = rect(100, 100, 300, 260)
+    obj = disc(200, 80, r=18)
+    b, o = tr.update(props((bin_ & ~obj, "object"), (obj, "object")))
+    fallen = disc(200, 110, r=18)  # IoU with its last mask < 0.2, 80 % on the bin's last pixels
+    assert tr.update(props((bin_ & ~fallen, "object"), (fallen, "object"))) == [b, o]
+
+
+def test_separate_gives_proposals_of_different_names_their_own_tracks() -> None:
+    tr = MaskTracker()
+    left, right = rect(100, 100, 150, 160), rect(170, 100, 220, 160)
+    p0 = props((rect(100, 100, 220, 160), "object"))
+    (t,) = tr.update(p0)
+    p1 = props((left, "object"), (right, "object"))
+    ids = tr.update(p1)
+    assert ids == [t, t]  # fragments of one track
+    fixed = tr.separate(ids, p1, [[0], [1]])  # the grounder says: two different objects
+    assert fixed[0] == t and fixed[1] != t and fixed[1] in tr.tracks
+    assert not (tr.tracks[t].mask & right).any() and tr.tracks[fixed[1]].mask.sum() == right.sum()
+    assert tr.separate(fixed, p1, [[0, 1]]) == fixed  # one name over two tracks: nothing to undo
+    nxt = tr.update(p1)
+    assert nxt == fixed

@@ -68,9 +68,12 @@ class _ViewState:
     selection: Selection | None = None
 
     def remember(self, sel: Selection, track_ids: list[int], props: Proposals) -> None:
-        """Take `sel` as the grounded selection and the current tracks as known to the gate."""
+        """Take `sel` as the grounded selection and the current tracks as known to the gate.
+
+        `track_ids` is corrected in place where the selection splits a track (MaskTracker.separate).
+        """
         groups = [[m - 1 for m in ms if 1 <= m <= len(props)] for ms in sel.marks.values()]
-        track_ids = self.tracker.separate(track_ids, props, groups)
+        track_ids[:] = self.tracker.separate(track_ids, props, groups)
         self.selected.start(sel, track_ids, props)
         self.gate.reset(self.tracker, self.selected.selected_tracks)
         self.selection = sel
@@ -141,6 +144,7 @@ class PerceptionGrounder:
         self._started = bool(instruction)
         self._views: dict[View, _ViewState] = {v: _ViewState() for v in VIEWS}
         self.gate_reason: dict[View, str] = {v: "" for v in VIEWS}
+        self._asked: dict[View, bool] = {v: False for v in VIEWS}  # selection recomputed this cycle
 
     def _parse_instruction(self, instruction: str) -> None:
         rules = parse_instruction_rules(instruction)
@@ -181,6 +185,8 @@ class PerceptionGrounder:
         timings.add("segment", (time.perf_counter() - t) * 1e3)
 
         regrounded = False
+        track_ids: dict[View, list[int]] = {v: [] for v in VIEWS}
+        self._asked = {v: False for v in VIEWS}
         if cfg.mode == "none":
             sel = {v: Selection({}, source="none") for v in VIEWS}
         else:
@@ -201,7 +207,19 @@ class PerceptionGrounder:
             base=views["base"], wrist=views["wrist"], names=list(self.names), rejected=self.rejected,
             reason=self.reason, regrounded=regrounded, vlm_calls=self.vlm_calls, vlm_label=self.vlm.label,
             gate_reason="; ".join(f"{v}: {r}" for v, r in self.gate_reason.items() if r),
-            timings=timings, q=None if q is None else np.asarray(q).copy(), instruction=self.instruction)
+            timings=timings, q=None if q is None else np.asarray(q).copy(), instruction=self.instruction,
+            **self._gate_states(track_ids))
+
+    def _gate_states(self, track_ids: dict[View, list[int]]) -> dict:
+        """Per view: regrounded / tracked / lost, and the names whose grounded tracks are unseen now."""
+        states: dict[View, str] = {}
+        lost: dict[View, list[str]] = {}
+        for v in VIEWS:
+            seen = set(track_ids[v])
+            lost[v] = sorted(n for n, tids in self._views[v].selected.track_ids.items()
+                             if tids and not tids & seen)
+            states[v] = "regrounded" if self._asked[v] else ("lost" if lost[v] else "tracked")
+        return {"gate_state": states, "lost_names": lost}
 
     def _depths(self, obs: Observation) -> dict[View, tuple[np.ndarray, bool]]:
         return {v: self.depth.estimate(obs.frame(v)) for v in VIEWS}
@@ -225,7 +243,7 @@ class PerceptionGrounder:
                 base_sel = _merge(base_sel, base.selected.carry(track_ids["base"]),
                                   prefer_tracked={self.names[0]} if self.spatial and self.names else set())
             base.remember(base_sel, track_ids["base"], props["base"])
-            regrounded = True
+            regrounded = self._asked["base"] = True
         else:
             base_sel = base.selected.carry(track_ids["base"])
         timings.add("ground", (time.perf_counter() - t) * 1e3)
@@ -238,13 +256,14 @@ class PerceptionGrounder:
             if wrist.selection is not None:
                 wrist_sel = _carry_hidden(wrist_sel, base_sel, wrist.selected.carry(track_ids["wrist"]))
             wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
+            self._asked["wrist"] = True
         elif force or regrounded or wrist.selection is None or fire_w:
             wrist_sel = (self._ground_single(obs.wrist, props["wrist"]) if single
                          else self._ground_crossview(obs.base, props["base"], base_sel, obs.wrist, props["wrist"]))
             if wrist.selection is not None and not single:  # no reference crop for what the base cannot see
                 wrist_sel = _carry_hidden(wrist_sel, base_sel, wrist.selected.carry(track_ids["wrist"]))
             wrist.remember(wrist_sel, track_ids["wrist"], props["wrist"])
-            regrounded = True
+            regrounded = self._asked["wrist"] = True
         else:
             wrist_sel = wrist.selected.carry(track_ids["wrist"])
         timings.add("crossview", (time.perf_counter() - t) * 1e3)

@@ -14,6 +14,10 @@ import numpy as np
 View = Literal["base", "wrist"]
 VIEWS: tuple[View, View] = ("base", "wrist")
 ProposalClass = Literal["robot_arm", "object"]
+#: How a view's selection came about this cycle: "regrounded" (asked again: the VLM, or the geometric
+#: projection that runs every cycle), "tracked" (carried by track ids, every grounded object seen), "lost"
+#: (carried, but an object grounded in this view is not seen now: hidden, gone, or its track broke).
+GateState = Literal["regrounded", "tracked", "lost"]
 PROPOSAL_CLASSES: tuple[ProposalClass, ProposalClass] = ("robot_arm", "object")
 #: Ground-truth segmentation kinds of the sim (issue 2).
 SegKind = Literal["robot_arm", "gripper", "object", "bin", "table", "background"]
@@ -170,6 +174,10 @@ class GroundedObservation:
     timings: Timings = field(default_factory=Timings)
     q: np.ndarray | None = None
     instruction: str = ""
+    #: Per view: the gate's state this cycle (see GateState); a live run shows it beside each view.
+    gate_state: dict[View, GateState] = field(default_factory=dict)
+    #: Per view: task names grounded to tracks there whose tracks are not seen this cycle ("lost" views).
+    lost_names: dict[View, list[str]] = field(default_factory=dict)
 
     def view(self, view: View) -> GroundedView:
         return self.base if view == "base" else self.wrist

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
+from obeyed_core.types import VIEWS, CameraFrame, GroundedObservation, GroundedView, Observation, View
 
 #: A target counts as visible in a view when it covers at least this fraction of the image.
 MIN_VISIBLE_FRACTION = 0.001
@@ -36,6 +36,29 @@ def target_mask(view: GroundedView, names: list[str]) -> np.ndarray:
     if not names:
         return np.zeros(view.mask.shape, bool)
     return view.proposals.mask_of(view.selection.marks.get(names[0], []))
+
+
+def visible_unselected(obs: Observation, g: GroundedObservation, *, min_iou: float = 0.5,
+                       min_fraction: float = MIN_VISIBLE_FRACTION) -> dict[View, list[str]]:
+    """Per view, the task names the sim sees there (ground truth) that the grounder did not select.
+
+    A name counts as visible when its ground-truth pixels cover `min_fraction` of the image, and as not
+    selected when the selection's mask for it overlaps them by IoU below `min_iou`. Names that are no
+    ground-truth object (spatial references such as "left object") are never reported. What a live
+    studio warns about in the sim; on camera frames the gate's state (`g.gate_state`) stands in for it.
+    """
+    out: dict[View, list[str]] = {}
+    for v in VIEWS:
+        frame, view = obs.frame(v), g.view(v)
+        miss = []
+        for name in g.names:
+            gt = gt_mask(frame, name)
+            if gt.sum() < min_fraction * gt.size:
+                continue
+            if iou(view.proposals.mask_of(view.selection.marks.get(name, [])), gt) < min_iou:
+                miss.append(name)
+        out[v] = miss
+    return out
 
 
 @dataclass

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from obeyed_core.eval.grounding import gt_mask, iou, target_mask
+from obeyed_core.eval.grounding import gt_mask, iou, target_mask, visible_unselected
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.sim.ik import solve_ik, tcp_pose
 from obeyed_core.sim.scenarios import sample_scenario
-from obeyed_core.types import CameraFrame, Observation, Proposals
+from obeyed_core.types import CameraFrame, Observation, Proposals, SegInfo
 
 
 def _observe(world, protocol: str, seed: int, **kw):  # noqa: ANN001, ANN202
@@ -191,3 +191,32 @@ def test_wrist_keeps_the_held_target_when_a_regrounding_happens_while_the_base_c
     assert fired[0] == 0 and len(fired) >= 2, "the new distractor makes the gate fire"
     for i, g in enumerate(out):
         assert g.wrist.selection.marks["mustard bottle"] == [1], (i, g.wrist.selection, g.gate_reason)
+
+
+def test_gate_state_per_view_and_visible_but_not_selected_from_ground_truth() -> None:
+    """A live warning's inputs: the wrist loses the target for a cycle before the gate confirms it."""
+    seg_w = np.zeros((SH, SW), np.int32)
+    seg_w[TARGET_W] = 7
+    seg_b = np.zeros((SH, SW), np.int32)
+    seg_b[TARGET_B] = 7
+    OBS.wrist.seg, OBS.wrist.seg_ids = seg_w, {7: SegInfo("mustard bottle", "object")}
+    OBS.base.seg, OBS.base.seg_ids = seg_b, {7: SegInfo("mustard bottle", "object")}
+    try:
+        base0 = [(TARGET_B, "object", "mustard bottle"), (BIN_B, "object", "grey bin")]
+        wrist0 = [(TARGET_W, "object", "mustard bottle"), (ARM_W, "robot_arm", "robot_arm")]
+        missed = [(ARM_W, "robot_arm", "robot_arm")]  # the segmenter misses the target (no arm over it)
+        seg = _Scripted(base=[base0], wrist=[wrist0, wrist0, missed, missed, wrist0])
+        out = _run(seg, 4)
+        assert [g.gate_state for g in out] == [
+            {"base": "regrounded", "wrist": "regrounded"},
+            {"base": "tracked", "wrist": "tracked"},
+            {"base": "tracked", "wrist": "lost"},
+            {"base": "tracked", "wrist": "regrounded"},
+        ]
+        assert out[2].lost_names == {"base": [], "wrist": ["mustard bottle"]}
+        assert "missing for 2" in out[3].gate_reason
+        assert visible_unselected(OBS, out[1]) == {"base": [], "wrist": []}
+        assert visible_unselected(OBS, out[2]) == {"base": [], "wrist": ["mustard bottle"]}
+    finally:
+        for f in (OBS.base, OBS.wrist):
+            f.seg, f.seg_ids = None, None

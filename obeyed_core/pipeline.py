@@ -75,7 +75,8 @@ class _ViewState:
         groups = [[m - 1 for m in ms if 1 <= m <= len(props)] for ms in sel.marks.values()]
         track_ids[:] = self.tracker.separate(track_ids, props, groups)
         self.selected.start(sel, track_ids, props)
-        self.gate.reset(self.tracker, self.selected.selected_tracks)
+        self.gate.reset(self.tracker, self.selected.selected_tracks,
+                        searching=any(not tids for tids in self.selected.track_ids.values()))
         self.selection = sel
 
 

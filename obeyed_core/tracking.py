@@ -322,18 +322,22 @@ class SelectionTracker:
 class RegroundGate:
     """Decides when to re-run VLM grounding: a new object track persists, or a selected task object vanishes.
 
-    `confirm` consecutive cycles are needed either way, so a one-frame flicker does not fire. Each event
-    fires once; `reset()` after a re-grounding takes the tracks of that moment as known.
+    `confirm` consecutive cycles are needed either way, so a one-frame flicker does not fire, except while
+    a task name is still unfound in the view (`searching`): then a new object may be the one looked for
+    (the target entering the wrist camera) and fires on its first cycle. Each event fires once; `reset()`
+    after a re-grounding takes the tracks of that moment as known.
     """
 
     confirm: int = 2
     known: set[int] = field(default_factory=set)
     selected: set[int] = field(default_factory=set)
+    searching: bool = False
     _reported_missing: set[int] = field(default_factory=set)
 
-    def reset(self, tracker: MaskTracker, selected: set[int]) -> None:
+    def reset(self, tracker: MaskTracker, selected: set[int], *, searching: bool = False) -> None:
         self.known = set(tracker.tracks)
         self.selected = set(selected)
+        self.searching = searching
         self._reported_missing = set()
 
     def check(self, tracker: MaskTracker) -> tuple[bool, str]:
@@ -342,7 +346,7 @@ class RegroundGate:
         for tid, t in sorted(tracker.tracks.items()):
             if t.cls == "robot_arm" or tid in self.known:
                 continue
-            if t.streak >= self.confirm:
+            if t.streak >= (1 if self.searching else self.confirm):
                 self.known.add(tid)
                 reasons.append(f"new object track {tid}" + (f" ({t.label})" if t.label else ""))
         for tid in sorted(self.selected):

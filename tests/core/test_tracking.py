@@ -250,3 +250,16 @@ def test_separate_gives_proposals_of_different_names_their_own_tracks() -> None:
     assert tr.separate(fixed, p1, [[0, 1]]) == fixed  # one name over two tracks: nothing to undo
     nxt = tr.update(p1)
     assert nxt == fixed
+
+
+def test_gate_fires_at_once_for_a_new_object_while_a_task_name_is_unfound() -> None:
+    """The target entering the wrist view: waiting a cycle to confirm would leave a visible target unselected."""
+    tr, gate = MaskTracker(), RegroundGate(confirm=2)
+    tr.update(props((A, "object"),))
+    gate.reset(tr, set(), searching=True)
+    tr.update(props((A, "object"), (B, "object")))
+    fire, reason = gate.check(tr)
+    assert fire and "new object" in reason
+    gate.reset(tr, {1}, searching=False)  # found: flicker protection is back
+    tr.update(props((A, "object"), (B, "object"), (C, "object")))
+    assert gate.check(tr) == (False, "")

@@ -22,7 +22,7 @@ from app.rollouts import RolloutBrowser
 from app.scene3d import Scene3D
 from app.server import create_app
 from app.session import LiveSession, ScenarioChoice
-from obeyed_core.pipeline import PerceptionGrounder
+from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.sim.ur10e import write_robot_assets
 from obeyed_core.sim.world import SimWorld, WorldConfig, default_assets_dir
 
@@ -122,7 +122,11 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     episodes_dir.mkdir(parents=True, exist_ok=True)
     api_port = port + 1 if api_port is None else api_port
     world = SimWorld(WorldConfig(width=int(size[0]), height=int(size[1])))
-    grounder = PerceptionGrounder(segmenter="sim", vlm=vlm, depth="sim")
+    # Cross-view by geometry, not the paper's VLM matcher: it lifts the base selection with depth into the
+    # wrist camera every cycle, so the held target stays selected through the grasp and the wrist view costs
+    # no VLM call (measured figures in the README, "Backends").
+    grounder = PerceptionGrounder(segmenter="sim", vlm=vlm, depth="sim",
+                                  config=GrounderConfig(crossview="geometric"))
     kw = {} if max_steps is None else {"max_steps": max_steps}
     session = LiveSession(world, grounder, episodes_dir=episodes_dir, policy=policy, **kw)
     session.start(scenario or DEFAULT_SCENARIO)

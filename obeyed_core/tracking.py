@@ -85,6 +85,9 @@ class MaskTracker:
         fragment_overlap: share of a leftover proposal inside a matched track's previous mask that makes it
             a fragment of that track.
         occlusion_overlap: share of a lost track's last mask under the current arm mask that makes it occluded.
+        jump_radii: furthest a track seen last cycle may jump (centre distance, in its own radii) and still
+            continue with a leftover proposal of similar size (second association pass).
+        jump_area_ratio: largest area ratio (either way) between that proposal and the track.
         stride: pixel subsampling for IoU computation.
     """
 
@@ -93,6 +96,8 @@ class MaskTracker:
     max_occluded: int = 300
     fragment_overlap: float = 0.6
     occlusion_overlap: float = 0.5
+    jump_radii: float = 2.0
+    jump_area_ratio: float = 2.0
     stride: int = 2
     tracks: dict[int, Track] = field(default_factory=dict)
     cycle: int = 0
@@ -154,6 +159,9 @@ class MaskTracker:
                 if iou[r, c] >= self.iou_threshold:
                     ids[obj_idx[r]] = obj_tracks[c].id
                     matched_tracks.setdefault(obj_tracks[c].id, []).append(obj_idx[r])
+            # A leftover that can continue its own track is not a fragment of a neighbour (an object dropped
+            # onto the bin lands on pixels the bin had a cycle ago): the jump pass comes first.
+            self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
             # Leftovers mostly inside a matched track's predicted mask are fragments of it.
             col_of = {t.id: j for j, t in enumerate(obj_tracks)}
             for r, i in enumerate(obj_idx):
@@ -179,6 +187,59 @@ class MaskTracker:
         out = [int(t) for t in ids if t is not None]
         assert len(out) == n, "every proposal gets a track id"
         return out
+
+    def separate(self, track_ids: Sequence[int], proposals: Proposals, groups: Sequence[Sequence[int]]) -> list[int]:
+        """Proposals the grounder gave to different names cannot be one object: the track ids, corrected.
+
+        `groups` are 0-based proposal indices per name. Where a later group shares a track with an earlier
+        one (fragment matching merged, say, a released object with the bin it fell onto), its proposals move
+        to a new track of their own and their pixels leave the old track's mask.
+        """
+        ids = [int(t) for t in track_ids]
+        owner: dict[int, int] = {}
+        for g, idx in enumerate(groups):
+            clash = sorted({ids[i] for i in idx if owner.get(ids[i], g) != g})
+            for tid in clash:
+                moved = [i for i in idx if ids[i] == tid]
+                mask = np.any(proposals.masks[moved], axis=0)
+                ys, xs = np.nonzero(mask)
+                new = self._new_track(proposals.classes[moved[0]], proposals.labels[moved[0]], mask,
+                                      np.array([xs.mean(), ys.mean()]) if len(xs) else np.zeros(2))
+                self.tracks[new].hits = self.tracks[new].streak = 1
+                old = self.tracks.get(tid)
+                if old is not None:
+                    old.mask, old.small = old.mask & ~mask, None
+                for i in moved:
+                    ids[i] = new
+                owner[new] = g
+            for i in idx:
+                owner.setdefault(ids[i], g)
+        return ids
+
+    def _match_jumps(self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
+                     matched: dict[int, list[int]], p_area: np.ndarray, p_cent: np.ndarray,
+                     t_area: np.ndarray) -> None:
+        """Second pass: a track seen last cycle and a leftover proposal of a similar size near its predicted
+        centre are one object that moved further than its own size allows IoU to follow (a small object
+        dropped into the bin, or a newly born track with no velocity yet). Hungarian on centre distance in
+        track radii; at most `jump_radii` radii, area ratio at most `jump_area_ratio`."""
+        rows = [r for r, i in enumerate(obj_idx) if ids[i] is None and p_area[i] > 0]
+        cols = [c for c, t in enumerate(obj_tracks) if t.id not in matched and t.missing == 0 and t_area[c] > 0]
+        if not rows or not cols:
+            return
+        s2 = float(self.stride**2)
+        radius = np.sqrt(t_area[cols] * s2 / np.pi)
+        pred = np.stack([obj_tracks[c].centroid + obj_tracks[c].velocity for c in cols])
+        cent = p_cent[[obj_idx[r] for r in rows]]
+        dist = np.linalg.norm(cent[:, None, :] - pred[None, :, :], axis=2) / radius[None, :]
+        ratio = p_area[[obj_idx[r] for r in rows]][:, None] / t_area[cols][None, :]
+        ok = (dist <= self.jump_radii) & (ratio <= self.jump_area_ratio) & (ratio >= 1 / self.jump_area_ratio)
+        cost = np.where(ok, dist, 1e6)
+        for r, c in zip(*linear_sum_assignment(cost), strict=True):
+            if ok[r, c]:
+                i, tid = obj_idx[rows[r]], obj_tracks[cols[c]].id
+                ids[i] = tid
+                matched[tid] = [i]
 
     def _advance(
         self,
@@ -261,18 +322,22 @@ class SelectionTracker:
 class RegroundGate:
     """Decides when to re-run VLM grounding: a new object track persists, or a selected task object vanishes.
 
-    `confirm` consecutive cycles are needed either way, so a one-frame flicker does not fire. Each event
-    fires once; `reset()` after a re-grounding takes the tracks of that moment as known.
+    `confirm` consecutive cycles are needed either way, so a one-frame flicker does not fire, except while
+    a task name is still unfound in the view (`searching`): then a new object may be the one looked for
+    (the target entering the wrist camera) and fires on its first cycle. Each event fires once; `reset()`
+    after a re-grounding takes the tracks of that moment as known.
     """
 
     confirm: int = 2
     known: set[int] = field(default_factory=set)
     selected: set[int] = field(default_factory=set)
+    searching: bool = False
     _reported_missing: set[int] = field(default_factory=set)
 
-    def reset(self, tracker: MaskTracker, selected: set[int]) -> None:
+    def reset(self, tracker: MaskTracker, selected: set[int], *, searching: bool = False) -> None:
         self.known = set(tracker.tracks)
         self.selected = set(selected)
+        self.searching = searching
         self._reported_missing = set()
 
     def check(self, tracker: MaskTracker) -> tuple[bool, str]:
@@ -281,7 +346,7 @@ class RegroundGate:
         for tid, t in sorted(tracker.tracks.items()):
             if t.cls == "robot_arm" or tid in self.known:
                 continue
-            if t.streak >= self.confirm:
+            if t.streak >= (1 if self.searching else self.confirm):
                 self.known.add(tid)
                 reasons.append(f"new object track {tid}" + (f" ({t.label})" if t.label else ""))
         for tid in sorted(self.selected):

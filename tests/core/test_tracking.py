@@ -208,3 +208,58 @@ def test_gate_reports_a_dead_selected_track() -> None:
     assert a not in tr.tracks
     fire, reason = gate.check(tr)
     assert fire and "lost" in reason
+
+
+def test_a_small_object_dropped_fast_keeps_its_track_but_a_far_or_different_object_does_not() -> None:
+    """A 10 px object falling faster and faster has IoU < 0.2 with its last mask; it is still the same object."""
+    tr = MaskTracker()
+    first = tr.update(props((disc(100, 40, r=10), "object"), (C, "object")))[0]
+    for y in (58, 80, 105, 135):  # born with no velocity, then faster than IoU can follow
+        assert tr.update(props((disc(100, y, r=10), "object"), (C, "object")))[0] == first
+    assert tr.tracks[first].missing == 0
+    # Too far (more than two radii from the predicted centre), or four times the area: a different object.
+    tr2 = MaskTracker()
+    a = tr2.update(props((disc(100, 40, r=10), "object"),))[0]
+    assert tr2.update(props((disc(100, 100, r=10), "object"),))[0] != a
+    tr3 = MaskTracker()
+    a = tr3.update(props((disc(100, 40, r=10), "object"),))[0]
+    assert tr3.update(props((disc(100, 65, r=20), "object"),))[0] != a
+
+
+def test_an_object_dropped_onto_a_neighbours_old_pixels_is_not_its_fragment() -> None:
+    """Released over the bin, the object falls onto pixels that were the bin's a cycle ago."""
+    tr = MaskTracker()
+    bin_ = rect(100, 100, 300, 260)
+    obj = disc(200, 80, r=18)
+    b, o = tr.update(props((bin_ & ~obj, "object"), (obj, "object")))
+    fallen = disc(200, 110, r=18)  # IoU with its last mask < 0.2, 80 % on the bin's last pixels
+    assert tr.update(props((bin_ & ~fallen, "object"), (fallen, "object"))) == [b, o]
+
+
+def test_separate_gives_proposals_of_different_names_their_own_tracks() -> None:
+    tr = MaskTracker()
+    left, right = rect(100, 100, 150, 160), rect(170, 100, 220, 160)
+    p0 = props((rect(100, 100, 220, 160), "object"))
+    (t,) = tr.update(p0)
+    p1 = props((left, "object"), (right, "object"))
+    ids = tr.update(p1)
+    assert ids == [t, t]  # fragments of one track
+    fixed = tr.separate(ids, p1, [[0], [1]])  # the grounder says: two different objects
+    assert fixed[0] == t and fixed[1] != t and fixed[1] in tr.tracks
+    assert not (tr.tracks[t].mask & right).any() and tr.tracks[fixed[1]].mask.sum() == right.sum()
+    assert tr.separate(fixed, p1, [[0, 1]]) == fixed  # one name over two tracks: nothing to undo
+    nxt = tr.update(p1)
+    assert nxt == fixed
+
+
+def test_gate_fires_at_once_for_a_new_object_while_a_task_name_is_unfound() -> None:
+    """The target entering the wrist view: waiting a cycle to confirm would leave a visible target unselected."""
+    tr, gate = MaskTracker(), RegroundGate(confirm=2)
+    tr.update(props((A, "object"),))
+    gate.reset(tr, set(), searching=True)
+    tr.update(props((A, "object"), (B, "object")))
+    fire, reason = gate.check(tr)
+    assert fire and "new object" in reason
+    gate.reset(tr, {1}, searching=False)  # found: flicker protection is back
+    tr.update(props((A, "object"), (B, "object"), (C, "object")))
+    assert gate.check(tr) == (False, "")

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from obeyed_core.annotate.store import AnnotationStore, Instance, recorded_frame, recorded_instances
-from obeyed_core.export.masks import rle_area, rle_bbox, rle_encode
+from obeyed_core.masks import rle_area, rle_bbox, rle_encode
 from obeyed_core.record.reader import RecordedView
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.types import PROPOSAL_CLASSES, VIEWS, CameraFrame, Proposals, View

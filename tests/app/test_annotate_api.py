@@ -78,11 +78,13 @@ def instance_json(iid: int, cls: str, name: str, mask: np.ndarray) -> dict:
 def test_page_and_assets(client: TestClient) -> None:
     r = client.get("/annotate")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
-    assert "/annotate/assets/annotate.js" in r.text and "Ctrl+Z" in r.text
-    for name, kind in (("annotate.js", "javascript"), ("annotate.css", "text/css")):
+    assert '<script type="module" src="/annotate/assets/main.js">' in r.text and "Ctrl+Z" in r.text
+    modules = sorted(p.name for p in (Path(__file__).parents[2] / "frontend_assets" / "annotate").glob("*.js"))
+    assert "main.js" in modules and "rle.js" in modules
+    for name, kind in [(m, "javascript") for m in modules] + [("annotate.css", "text/css")]:
         a = client.get(f"/annotate/assets/{name}")
-        assert a.status_code == 200 and kind in a.headers["content-type"]
-    assert "http://" not in client.get("/annotate/assets/annotate.js").text  # nothing fetched from outside
+        assert a.status_code == 200 and kind in a.headers["content-type"], name
+        assert "http://" not in a.text and "https://" not in a.text, name  # nothing fetched from outside
     assert client.get("/annotate/assets/..%2Fannotate.py").status_code == 404
     assert client.get("/annotate/assets/missing.js").status_code == 404
 

@@ -92,7 +92,7 @@ def test_disparity_flip_keeps_order_and_stays_positive() -> None:
 
 def test_missing_transformers_names_the_hf_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setitem(sys.modules, "transformers", None)
-    with pytest.raises(ImportError, match=r"obeyed-studio\[hf\]"):
+    with pytest.raises(ImportError, match=r"needs the `hf` extra.*fix: pip install"):
         make_depth(f"depth-anything:{tmp_path}")
 
 

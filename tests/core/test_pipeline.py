@@ -145,22 +145,40 @@ OBS = Observation(base=_frame(), wrist=_frame(), q=np.zeros(7), instruction="put
 
 
 class _Scripted:
-    """A segmenter that returns prepared proposals per view, one list entry per cycle."""
+    """A segmenter that returns prepared proposals per view, one list entry per cycle.
+
+    With `scene_truth` (the default) the frame's ground-truth instance image is the scripted scene itself
+    (each labelled proposal an instance), which is what the sim oracle answers from; without it the test
+    sets the frames' ground truth and the proposals may differ from it (a segmenter that misses an object).
+    """
 
     name = "scripted"
 
-    def __init__(self, base: list[list[tuple]], wrist: list[list[tuple]]) -> None:
+    def __init__(self, base: list[list[tuple]], wrist: list[list[tuple]], *, scene_truth: bool = True) -> None:
         self.seq = {"base": base, "wrist": wrist}
         self.cycle = {"base": 0, "wrist": 0}
+        self.scene_truth = scene_truth
 
     def segment(self, frame: CameraFrame, q=None) -> Proposals:  # noqa: ANN001
         view = "base" if frame is OBS.base else "wrist"
         items = self.seq[view][min(self.cycle[view], len(self.seq[view]) - 1)]
         self.cycle[view] += 1
+        if self.scene_truth:
+            _set_truth(frame, items)
         if not items:
             return Proposals.empty(SH, SW)
         return Proposals(np.stack([m for m, _, _ in items]), [c for _, c, _ in items],
                          np.ones(len(items), np.float32), [lab for _, _, lab in items])
+
+
+def _set_truth(frame: CameraFrame, items: list[tuple]) -> None:
+    seg = np.zeros((SH, SW), np.int32)
+    ids: dict[int, SegInfo] = {}
+    for k, (m, cls, label) in enumerate(items, start=100):
+        seg[m] = k
+        kind = "robot_arm" if cls == "robot_arm" else "bin" if "bin" in label else "object"
+        ids[k] = SegInfo(label, kind)
+    frame.seg, frame.seg_ids = seg, ids
 
 
 def _run(seg: _Scripted, cycles: int, crossview: str = "vlm") -> list:
@@ -172,6 +190,9 @@ def _run(seg: _Scripted, cycles: int, crossview: str = "vlm") -> list:
         return out
     finally:
         g.close()
+        if seg.scene_truth:  # the frames are shared by the tests: leave them without ground truth
+            for f in (OBS.base, OBS.wrist):
+                f.seg, f.seg_ids = None, None
 
 
 TARGET_B, BIN_B, ARM_B = _box(20, 60, 40, 90), _box(100, 60, 150, 110), _box(10, 0, 50, 95)
@@ -199,13 +220,15 @@ def test_gate_state_per_view_and_visible_but_not_selected_from_ground_truth() ->
     seg_w[TARGET_W] = 7
     seg_b = np.zeros((SH, SW), np.int32)
     seg_b[TARGET_B] = 7
-    OBS.wrist.seg, OBS.wrist.seg_ids = seg_w, {7: SegInfo("mustard bottle", "object")}
-    OBS.base.seg, OBS.base.seg_ids = seg_b, {7: SegInfo("mustard bottle", "object")}
+    seg_b[BIN_B] = 8
+    truth = {7: SegInfo("mustard bottle", "object"), 8: SegInfo("grey bin", "bin")}
+    OBS.wrist.seg, OBS.wrist.seg_ids = seg_w, truth
+    OBS.base.seg, OBS.base.seg_ids = seg_b, truth
     try:
         base0 = [(TARGET_B, "object", "mustard bottle"), (BIN_B, "object", "grey bin")]
         wrist0 = [(TARGET_W, "object", "mustard bottle"), (ARM_W, "robot_arm", "robot_arm")]
         missed = [(ARM_W, "robot_arm", "robot_arm")]  # the segmenter misses the target (no arm over it)
-        seg = _Scripted(base=[base0], wrist=[wrist0, wrist0, missed, missed, wrist0])
+        seg = _Scripted(base=[base0], wrist=[wrist0, wrist0, missed, missed, wrist0], scene_truth=False)
         out = _run(seg, 4)
         assert [g.gate_state for g in out] == [
             {"base": "regrounded", "wrist": "regrounded"},

@@ -11,6 +11,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from obeyed_core.policy.base import EpisodeContext, Privileged
 from obeyed_core.sim.scenarios import Scenario
 from obeyed_core.types import GroundedObservation, Observation
 
@@ -52,25 +53,25 @@ class ExpertPolicy:
 
     @property
     def done(self) -> bool:
-        return bool(self._expert.done)
+        return self._expert.status.done
 
     @property
     def phase(self) -> str:
-        return str(getattr(self._expert, "phase", ""))
+        return self._expert.status.phase
 
     @property
     def abstained(self) -> bool:
-        return bool(self._expert.abstained)
+        return self._expert.status.abstained
 
     @property
     def reason(self) -> str:
-        return str(self._expert.reason)
+        return self._expert.status.reason
 
     def reset(self, world: Any, scenario: Scenario, instruction: str) -> None:
-        self._expert.reset(world, scenario)
+        self._expert.reset(EpisodeContext(instruction, privileged=Privileged(world, scenario.target)))
 
     def act(self, grounded: GroundedObservation | None, obs: Observation) -> np.ndarray:
-        return np.asarray(self._expert.act(obs), np.float64)
+        return np.asarray(self._expert.act(grounded, obs), np.float64)
 
 
 class BackendPolicy:
@@ -85,30 +86,26 @@ class BackendPolicy:
 
     @property
     def done(self) -> bool:
-        return bool(self._policy.done)
+        return self._policy.status.done
 
     @property
     def phase(self) -> str:
-        info = self._policy.info or {}
-        return str(info.get("phase", "acting" if not self._policy.done else "done"))
+        return self._policy.status.phase
 
     @property
     def abstained(self) -> bool:
-        return self._abstained
+        return self._policy.status.abstained
 
     @property
     def reason(self) -> str:
-        return "abstained: grounding rejected the instruction" if self._abstained else ""
+        return self._policy.status.reason
 
     def reset(self, world: Any, scenario: Scenario, instruction: str) -> None:
-        self._abstained = False
-        self._policy.reset(instruction)
+        self._policy.reset(EpisodeContext(instruction))
 
     def act(self, grounded: GroundedObservation | None, obs: Observation) -> np.ndarray:
         if grounded is None:
             raise RuntimeError(f"policy {self.name} needs a grounded observation: press 'ground now' first")
-        if grounded.rejected:  # the grounding module's rejection is the abstention (paper: absent targets)
-            self._abstained = True
         return np.asarray(self._policy.act(grounded, obs), np.float64)
 
 

@@ -32,9 +32,9 @@ import numpy as np
 from app.policies import StudioPolicy, make_studio_policy
 from app.status import LiveStatus
 from app.teleop import TeleopController, TeleopResult
+from obeyed_core.episode.runner import SETTLE_STEPS
 from obeyed_core.record.writer import EpisodeRecorder
 from obeyed_core.sim import layout
-from obeyed_core.sim.episode import SETTLE_STEPS
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.types import GroundedObservation, Observation
 

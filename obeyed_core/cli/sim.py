@@ -24,46 +24,45 @@ def cmd_sim_render(args: argparse.Namespace) -> int:
 def cmd_sim_demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from obeyed_core.policy.sim import make_sim_policy
+    from obeyed_core.episode.runner import EpisodeRunner, build_policy, wilson_interval
+    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
     from obeyed_core.record.episodes import EpisodeRecording
-    from obeyed_core.sim.episode import run_episode, wilson_interval
 
+    try:
+        policy = build_policy(args.policy)
+    except ValueError as e:
+        raise common.CliError(str(e)) from e
     world = common.world(args)
-    policy = make_sim_policy(args.policy, vlm=args.vlm, segmenter=args.segmenter)
     grounder = None
-    if args.record and args.policy == "expert" and not args.no_ground:
-        # The expert reads ground truth; a grounder watches so its recordings carry marks and grounded views.
-        from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-
+    if policy.needs_grounding or (args.record and not args.no_ground):
+        # Geometric cross-view: metric sim depth makes the wrist selection a projection, no VLM call. The
+        # expert reads ground truth; with --record a grounder watches so its files carry marks and views.
         grounder = PerceptionGrounder(segmenter=args.segmenter, vlm=args.vlm, depth="sim",
                                       config=GrounderConfig(crossview="geometric"))
     successes = 0
     bar = tqdm(range(args.episodes), desc=f"{args.policy} {args.scenario} k={args.k}", file=sys.stderr,
                unit="ep")
-    for i in bar:
-        scenario = common.scenario(args, args.seed + i)
-        recording = None
-        if args.record:
-            recording = EpisodeRecording.for_scenario(Path(args.record), scenario, policy=args.policy, index=i,
-                                                      world=world, runner=policy, grounder=grounder, vlm=args.vlm)
-        try:
-            result = run_episode(world, scenario, policy, max_steps=args.max_steps,
-                                 on_step=recording.on_step if recording else None)
-        except BaseException as e:
-            if recording:
-                recording.close({"success": False, "abstained": False, "reason": f"error: {e}"})
-            raise
-        if recording:
-            recording.close(result)
-        successes += int(result.success)
-        bar.set_postfix(success=f"{successes}/{i + 1}")
-        tqdm.write(f"episode {i} seed {args.seed + i}: {'success' if result.success else 'failure'}"
-                   f"{' (abstained)' if result.abstained else ''} steps={result.steps} target={result.target}"
-                   f"{' - ' + result.reason if result.reason else ''}"
-                   f"{' -> ' + str(recording.path) if recording else ''}", file=sys.stdout)
-    for closable in (policy, grounder):
-        if hasattr(closable, "close"):
-            closable.close()
+    try:
+        for i in bar:
+            scenario = common.scenario(args, args.seed + i)
+            recording = None
+            if args.record:
+                recording = EpisodeRecording.for_scenario(Path(args.record), scenario, policy=args.policy, index=i,
+                                                          vlm=args.vlm if grounder else "", source="obeyed sim demo",
+                                                          max_steps=args.max_steps)
+            runner = EpisodeRunner(world, scenario, policy, grounding=grounder, recording=recording,
+                                   max_steps=args.max_steps)
+            result = runner.run()
+            successes += int(result.success)
+            bar.set_postfix(success=f"{successes}/{i + 1}")
+            tqdm.write(f"episode {i} seed {args.seed + i}: {'success' if result.success else 'failure'}"
+                       f"{' (abstained)' if result.abstained else ''} steps={result.steps} target={result.target}"
+                       f"{' - ' + result.reason if result.reason else ''}"
+                       f"{' -> ' + str(recording.path) if recording else ''}", file=sys.stdout)
+    finally:
+        policy.close()
+        if grounder is not None:
+            grounder.close()
     lo, hi = wilson_interval(successes, args.episodes)
     common.json_line({"scenario": args.scenario, "k": args.k, "episodes": args.episodes, "successes": successes,
                       "success_rate": successes / max(args.episodes, 1), "ci95": [lo, hi]})

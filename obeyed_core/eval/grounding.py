@@ -74,36 +74,36 @@ def evaluate_episode(world, scenario, grounder: PerceptionGrounder, *, max_steps
                      on_cycle: Callable[[Observation, GroundedObservation], None] | None = None
                      ) -> EpisodeGrounding:
     """Run the scripted expert over one scenario while `grounder` watches every cycle."""
-    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.episode.runner import EpisodeRunner
     from obeyed_core.sim.expert import ScriptedExpert
 
-    state: dict = {"g": None, "ep": None}
-    min_px = None
-
-    def on_step(i: int, obs: Observation, action: np.ndarray | None) -> None:
-        nonlocal min_px
-        g = grounder.start(scenario.instruction, obs) if state["g"] is None else grounder.step(obs)
-        state["g"] = g
-        if state["ep"] is None:
+    runner = EpisodeRunner(world, scenario, ScriptedExpert(), grounding=grounder, max_steps=max_steps)
+    ep: EpisodeGrounding | None = None
+    min_px = 0.0
+    while not runner.done:
+        obs = runner.obs if runner.obs is not None else runner.start()
+        step = runner.tick()
+        if step.action is None:  # settling: no new grounded observation
+            continue
+        g = step.grounded
+        assert g is not None
+        if ep is None:
             target = scenario.target
             base_ok = target is not None and not g.rejected and iou(
                 target_mask(g.base, g.names), gt_mask(obs.base, target)) >= 0.5
-            state["ep"] = EpisodeGrounding(scenario.protocol, scenario.seed, target, base_ok, g.rejected,
-                                           g.rejected == (target is None))
+            ep = EpisodeGrounding(scenario.protocol, scenario.seed, target, base_ok, g.rejected,
+                                  g.rejected == (target is None))
             min_px = MIN_VISIBLE_FRACTION * obs.wrist.height * obs.wrist.width
-        ep: EpisodeGrounding = state["ep"]
         if scenario.target is not None and not ep.rejected:
             gt = gt_mask(obs.wrist, scenario.target)
             if gt.sum() >= min_px:
                 ep.wrist_ious.append(iou(target_mask(g.wrist, g.names), gt))
-        ep.vlm_calls, ep.steps = g.vlm_calls, i + 1
+        ep.vlm_calls, ep.steps = g.vlm_calls, step.steps
         if on_cycle is not None:
             on_cycle(obs, g)
-
-    run_episode(world, scenario, ScriptedExpert(), max_steps=max_steps, on_step=on_step)
-    if state["ep"] is None:
+    if ep is None:
         raise RuntimeError("the episode produced no observation")
-    return state["ep"]
+    return ep
 
 
 def evaluate(world, scenarios, *, segmenter: str = "sim", vlm: str = "oracle", depth: str = "sim",  # noqa: ANN001

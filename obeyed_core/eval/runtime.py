@@ -22,19 +22,14 @@ STAGE_ORDER = ("segment", "track", "gate", "crossview", "depth", "depth_wait", "
 
 def capture_rollout(world, scenario, cycles: int) -> list[Observation]:  # noqa: ANN001
     """`cycles` observations of the scripted expert at 10 Hz (padded with the last frame if it finishes)."""
+    from obeyed_core.episode.runner import EpisodeRunner
     from obeyed_core.sim.expert import ScriptedExpert
 
-    expert = ScriptedExpert()
-    world.reset(scenario)
-    expert.reset(world, scenario)
-    frames: list[Observation] = []
-    for _ in range(cycles):
-        obs = world.observe(scenario.instruction)
-        frames.append(obs)
-        if not expert.done:
-            world.set_targets(expert.act(obs))
-        world.step_control()
-    return frames
+    runner = EpisodeRunner(world, scenario, ScriptedExpert(), max_steps=max(cycles, 1), observe_while_settling=True)
+    frames = [runner.start()]
+    while len(frames) < cycles and not runner.done:
+        frames.append(runner.tick().obs)
+    return frames + [frames[-1]] * (cycles - len(frames))
 
 
 def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruction: str) -> dict:

@@ -1,8 +1,9 @@
 """Policies behind the grounding module: the protocol, the `--policy` registry, the openpi client.
 
-`make_policy("openpi:HOST:PORT", keymap="ur5")` returns an `OpenpiPolicy`; other backends ("expert",
-"grounded-geometric") register themselves with `register_policy`. The openpi client is imported lazily so
-that this package stays cheap to import.
+`make_policy("openpi:HOST:PORT", keymap="ur5")` returns an `OpenpiPolicy`; "grounded-geometric" is built
+in, and the sim registers "expert" with `register_policy` when `obeyed_core.sim.expert` is imported
+(`obeyed_core.episode.runner.build_policy` does that first). The openpi client is imported lazily so that
+this package stays cheap to import.
 """
 
 from __future__ import annotations
@@ -11,9 +12,13 @@ from typing import TYPE_CHECKING, Any
 
 from obeyed_core.policy.base import (
     ACTION_DIM,
+    EpisodeContext,
     Policy,
     PolicyError,
     PolicyFactory,
+    PolicyStatus,
+    Privileged,
+    PrivilegedWorld,
     make_policy,
     register_policy,
     registered_policies,
@@ -36,6 +41,7 @@ _LAZY = {"OpenpiPolicy", "PolicyConnectionError", "PolicyProtocolError", "Policy
 
 __all__ = [
     "ACTION_DIM",
+    "EpisodeContext",
     "KEYMAPS",
     "KeyMap",
     "OpenpiPolicy",
@@ -45,6 +51,9 @@ __all__ = [
     "PolicyFactory",
     "PolicyProtocolError",
     "PolicyServerError",
+    "PolicyStatus",
+    "Privileged",
+    "PrivilegedWorld",
     "build_observation",
     "check_health",
     "get_keymap",

@@ -21,8 +21,8 @@ from scipy.spatial import cKDTree
 
 from obeyed_core.geometry.camera import backproject
 from obeyed_core.geometry.colorize import TURBO_RGB
+from obeyed_core.policy.base import EpisodeContext, PolicyError, PolicyStatus
 from obeyed_core.sim.objects import GRASP_DEPTH, PAD_HEIGHT, ObjectSpec
-from obeyed_core.sim.scenarios import Scenario
 from obeyed_core.sim.ur10e import FINGER_STROKE
 from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
 
@@ -137,9 +137,9 @@ class PerceivedWorld:
 
 
 def _planner_class():  # noqa: ANN202 - the expert module imports the SAPIEN world; load it on first use
-    from obeyed_core.sim.expert import ScriptedExpert
+    from obeyed_core.sim.expert import PickPlacePlanner
 
-    class PerceivedPlanner(ScriptedExpert):
+    class PerceivedPlanner(PickPlacePlanner):
         """The expert's planner, with travel heights that also clear objects the policy cannot see."""
 
         def _travel_z(self) -> float:
@@ -165,6 +165,8 @@ class GroundedGeometricPolicy:
     """
 
     name = "grounded-geometric"
+    privileged = False
+    needs_grounding = True
 
     def __init__(self, *, range_m: tuple[float, float] = (0.0, 2.0)) -> None:
         self.range_m = range_m
@@ -182,17 +184,26 @@ class GroundedGeometricPolicy:
             return "abstain"
         return self._planner.phase if self._planner is not None else "idle"
 
-    def reset(self, instruction: str) -> None:
-        self._instruction = instruction
+    @property
+    def status(self) -> PolicyStatus:
+        return PolicyStatus(done=self.done, abstained=self.abstained, reason=self.reason, phase=self.phase)
+
+    def reset(self, context: EpisodeContext) -> None:
+        self._instruction = context.instruction
         self._planner = _planner_class()()
         self._world = None
         self.done = self.abstained = False
         self.reason = ""
         self.info = {}
 
-    def act(self, grounded: GroundedObservation, obs: Observation) -> np.ndarray:
+    def close(self) -> None:
+        pass
+
+    def act(self, grounded: GroundedObservation | None, obs: Observation) -> np.ndarray:
         if self._planner is None:
             raise RuntimeError("GroundedGeometricPolicy.act() before reset()")
+        if grounded is None:
+            raise PolicyError(f"policy {self.name} acts on grounded observations: ground the instruction first")
         q6 = np.asarray(obs.q[:6], float)
         if self._world is None:
             if grounded.rejected or not grounded.names:
@@ -204,13 +215,10 @@ class GroundedGeometricPolicy:
                 return self._abstain(q6, f"{what} is not visible enough in the grounded views to act on")
             self._world = PerceivedWorld(grounded.names[0], bin_xy, est, q6.copy(), lifted_z=est.top / 2,
                                          start_z=est.top / 2)
-            scenario = Scenario(protocol="perceived", k=0, background="none", seed=0,
-                                instruction=self._instruction, target=grounded.names[0],
-                                queried=grounded.names[0], spatial=None, placements=[])
-            self._planner.reset(self._world, scenario)  # type: ignore[arg-type]
+            self._planner.begin(self._world, grounded.names[0])
         else:
             self._update(grounded, obs)
-        action = self._planner.act(obs)
+        action = self._planner.next_target()
         self._world.gripper_closed = bool(action[6] > 0.5)
         self.done = self._planner.done
         self.reason = self._planner.reason

@@ -26,7 +26,7 @@ import websockets.exceptions
 import websockets.sync.client
 
 from obeyed_core.policy import msgpack_numpy
-from obeyed_core.policy.base import ACTION_DIM, Policy, PolicyError
+from obeyed_core.policy.base import ACTION_DIM, EpisodeContext, Policy, PolicyError, PolicyStatus
 from obeyed_core.policy.keymaps import KeyMap, build_observation, get_keymap
 from obeyed_core.types import GroundedObservation, Observation
 
@@ -124,9 +124,12 @@ class OpenpiPolicy(Policy):
 
     The connection opens on `connect()` (called by `reset`, so an unreachable server fails before the
     episode starts, not mid-motion). When grounding rejects the instruction (the target is absent), the
-    policy abstains: it holds the current pose and sets `done`, as the paper's system does, instead of
-    asking a VLA to act on an empty scene.
+    policy abstains: it holds the current pose and reports `status.abstained`, as the paper's system does,
+    instead of asking a VLA to act on an empty scene.
     """
+
+    privileged = False
+    needs_grounding = True
 
     def __init__(
         self,
@@ -153,7 +156,7 @@ class OpenpiPolicy(Policy):
             connect_timeout: Seconds to keep retrying while the server is down or starting, per connection.
             response_timeout: Seconds to wait for each reply. The first request of a fresh server includes
                 JIT compilation, hence the generous default.
-            abstain_on_reject: Hold still and set `done` when `GroundedObservation.rejected`.
+            abstain_on_reject: Hold still and abstain when `GroundedObservation.rejected`.
             name: Display name; defaults to "openpi:HOST:PORT".
         """
         if action_horizon < 1:
@@ -170,6 +173,8 @@ class OpenpiPolicy(Policy):
         self.abstain_on_reject = abstain_on_reject
         self.name = name or (f"openpi:{self.uri}" if port is None else f"openpi:{host}:{port}")
         self.done = False
+        self.abstained = False
+        self.reason = ""
         self.info: dict[str, Any] = {}
         self._api_key = api_key
         self._packer = msgpack_numpy.Packer()
@@ -365,21 +370,32 @@ class OpenpiPolicy(Policy):
 
     # ------------------------------------------------------------------ Policy
 
+    @property
+    def status(self) -> PolicyStatus:
+        phase = "abstain" if self.abstained else "done" if self.done else "acting"
+        return PolicyStatus(done=self.done, abstained=self.abstained, reason=self.reason, phase=phase)
+
     @override
-    def reset(self, instruction: str) -> None:
-        self._instruction = instruction
+    def reset(self, context: EpisodeContext) -> None:
+        self._instruction = context.instruction
         self._chunk = None
         self._step = 0
-        self.done = False
+        self.done = self.abstained = False
+        self.reason = ""
         self.info = {}
         self.connect()
 
     @override
-    def act(self, grounded: GroundedObservation, obs: Observation) -> np.ndarray:
+    def act(self, grounded: GroundedObservation | None, obs: Observation) -> np.ndarray:
+        if grounded is None:
+            raise PolicyError(f"policy {self.name} acts on grounded observations: ground the instruction first")
         if self.done or (grounded.rejected and self.abstain_on_reject):
-            self.done = True
+            if not self.done:
+                self.done = self.abstained = True
+                self.reason = f"abstained: {grounded.reason or 'grounding rejected the instruction'}"
             self._chunk = None
-            self.info = {"policy": self.name, "abstained": True, "reason": grounded.reason, "queried": False}
+            self.info = {"policy": self.name, "abstained": self.abstained, "reason": grounded.reason,
+                         "queried": False}
             return np.array(obs.q, dtype=np.float64).reshape(-1)
         queried = self._chunk is None or self._step >= min(self.action_horizon, len(self._chunk))
         if queried:

@@ -57,6 +57,7 @@ try:
 except ImportError:  # Windows: no advisory locks, a live recording lists as crashed
     fcntl = None  # type: ignore[assignment]
 
+from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import VIEWS, CameraFrame, GroundedObservation, Observation, SegInfo, View
 
@@ -208,7 +209,7 @@ class EpisodeRecorder:
     def __init__(
         self,
         path: str | Path,
-        meta: dict[str, Any],
+        meta: EpisodeMeta | dict[str, Any],
         *,
         jpeg_quality: int = 90,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
@@ -228,7 +229,7 @@ class EpisodeRecorder:
                 f"--recover {self.part_path}` or remove it"
             )
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.meta = dict(meta)
+        self.meta = meta.to_dict() if isinstance(meta, EpisodeMeta) else dict(meta)
         self.jpeg_quality = int(jpeg_quality)
         self.steps = 0
         self.start_time_ns = time.time_ns()
@@ -395,8 +396,10 @@ class EpisodeRecorder:
             "timings_ms": {k: float(ms) for k, ms in g.timings.ms.items()}, "views": views,
         }  # fmt: skip
 
-    def finish(self, outcome: dict[str, Any]) -> Path:
+    def finish(self, outcome: Outcome | dict[str, Any]) -> Path:
         """Write the outcome (success, abstained, steps, reason, ...) and the summary; rename to `path`."""
+        if isinstance(outcome, Outcome):
+            outcome = outcome.to_dict()
         if self._finished:
             raise RuntimeError("episode already finished")
         self._finished = True

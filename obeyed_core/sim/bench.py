@@ -39,11 +39,11 @@ def _physics_ms(world: SimWorld, scenario: Scenario) -> float:
     """Median substep cost while the scripted expert picks the target: contacts, grasp and carry, not a
     scene at rest (sleeping bodies make a still scene look several times cheaper)."""
     world.reset(scenario)
-    expert = ScriptedExpert()
-    expert.reset(world, scenario)
+    expert = ScriptedExpert()  # its planner alone: this times physics substeps, not episodes (no rendering)
+    expert.begin(world, scenario.target)
     per_step = []
-    while not expert.done:
-        world.set_targets(expert.act(None))
+    while not expert.status.done:
+        world.set_targets(expert.next_target())
         t0 = time.perf_counter()
         world.step_control()
         per_step.append((time.perf_counter() - t0) / world.substeps)

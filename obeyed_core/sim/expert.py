@@ -3,7 +3,8 @@
 It reads the sim's ground truth (object poses) — it is the expert that makes demonstrations, not a policy
 under test — and emits what a teleoperator's robot would log: 7-d joint + gripper targets. Motions are
 straight TCP lines solved by IK (`ik.solve_ik`) and resampled in joint space so no 10 Hz step asks a joint
-for more than `SPEED_FRACTION` of its UR10e maximum speed (REFERENCE §7). Nothing is attached or teleported:
+for more than `SPEED_FRACTION` of its UR10e maximum speed (120 deg/s for base and shoulder,
+180 deg/s for the elbow and wrists). Nothing is attached or teleported:
 the object moves only because the pads squeeze it.
 
 Grasp: top-down, the fingers closing along the object's local y axis (its narrow side, objects.py; the
@@ -20,12 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from obeyed_core.policy.base import EpisodeContext, PolicyStatus, PrivilegedWorld, register_policy
 from obeyed_core.sim import layout
 from obeyed_core.sim.ik import solve_ik, tcp_pose
-from obeyed_core.sim.scenarios import Scenario
 from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, T_FLANGE_WRISTCAM, fk_tcp
-from obeyed_core.sim.world import SimWorld
-from obeyed_core.types import Observation
+from obeyed_core.types import GroundedObservation, Observation
 
 DT = 1.0 / layout.CONTROL_HZ
 #: Share of the UR10e joint speed limits the expert uses (teleoperated demos are not at full speed).
@@ -34,7 +34,7 @@ TRAVEL_SPEED = 0.30  # m/s, TCP speed for moves in free space
 APPROACH_SPEED = 0.12  # m/s, the last part of the descent and the lift start
 CLEARANCE = 0.07  # m, finger tips above the tallest object when travelling
 PRE_GRASP_ABOVE = 0.10  # m, TCP above its grasp height before the slow part of the descent
-LIFT = 0.20  # m, straight lift after closing (issue 2: "lift 0.2 m")
+LIFT = 0.20  # m, straight lift after closing (the task lifts the object 0.2 m)
 BIN_DROP_ABOVE_FLOOR = 0.04  # m, held object's bottom above the bin floor at release
 CLOSE_STEPS = 7  # 0.7 s: finger ramp (~0.3 s at 0.15 m/s) + squeeze build-up
 OPEN_STEPS = 6
@@ -57,13 +57,17 @@ class ExpertError(RuntimeError):
     """The expert cannot carry on (IK failure, unreachable pose); the message says why."""
 
 
-class ScriptedExpert:
-    """Reach, grasp, lift, drop in the bin, retreat; abstain (stay home, open) when there is no target."""
+class PickPlacePlanner:
+    """Reach, grasp, lift, drop in the bin, retreat; abstain (stay home, open) when there is no target.
+
+    Plans in any `PrivilegedWorld`: the simulator's (the scripted expert) or one rebuilt from perception
+    (the grounded-geometric policy).
+    """
 
     def __init__(self, *, speed_fraction: float = SPEED_FRACTION) -> None:
         self.speed_fraction = float(speed_fraction)
-        self._world: SimWorld | None = None
-        self._scenario: Scenario | None = None
+        self._world: PrivilegedWorld | None = None
+        self._target: str | None = None
         self._queue: deque[np.ndarray] = deque()
         self._plan: deque[str] = deque()
         self._phase = "idle"
@@ -78,16 +82,17 @@ class ScriptedExpert:
         self._start_z = 0.0
 
     # ------------------------------------------------------------------------------------------- protocol
-    def reset(self, world: SimWorld, scenario: Scenario) -> None:
+    def begin(self, world: PrivilegedWorld, target: str | None) -> None:
+        """Plan a new episode in `world` for `target` (None: nothing to pick, so abstain)."""
         self._world = world
-        self._scenario = scenario
+        self._target = target
         self._queue.clear()
         self._done = False
         self.reason = ""
         self.attempts = 0
         self._q_cmd = world.joint_positions.copy()
         self._grip = 0.0
-        self.abstained = scenario.target is None
+        self.abstained = target is None
         if self.abstained:
             self._phase = "abstain"
             self._plan = deque()
@@ -103,15 +108,10 @@ class ScriptedExpert:
     def phase(self) -> str:
         return self._phase
 
-    def act(self, obs: Observation | None) -> np.ndarray:
-        """The next 7-d target (6 joints, gripper 0 open / 1 close).
-
-        The expert plans on the world's ground truth, so `obs` is not read (None is fine where no images
-        are wanted, e.g. benchmarks); it is what a recorder keeps beside the action.
-        """
-        del obs
-        if self._world is None or self._scenario is None:
-            raise RuntimeError("ScriptedExpert.act() before reset()")
+    def next_target(self) -> np.ndarray:
+        """The next 7-d target (6 joints, gripper 0 open / 1 close), planned on the world's state."""
+        if self._world is None:
+            raise RuntimeError(f"{type(self).__name__}: next_target() before begin()")
         if self._phase == "abstain":  # no target named on the table: stay home, open, and end the episode
             self._done = True
             return np.concatenate([Q_HOME, [0.0]])
@@ -139,16 +139,16 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------------------------------- phases
     def _start_phase(self, phase: str) -> None:
-        w, sc = self._world, self._scenario
-        assert w is not None and sc is not None and sc.target is not None
+        w, target = self._world, self._target
+        assert w is not None and target is not None
         self._phase = phase
-        spec = w.object_spec(sc.target)
+        spec = w.object_spec(target)
         if phase == "approach":
             self.attempts += 1
-            T_obj = w.object_pose(sc.target)
+            T_obj = w.object_pose(target)
             self._yaw = self._grasp_yaw(T_obj)
             self._grasp_z = float(T_obj[2, 3]) + spec.grasp_height
-            self._start_z = float(w.object_center(sc.target)[2])
+            self._start_z = float(w.object_center(target)[2])
             travel = self._travel_z()
             xy = T_obj[:2, 3]
             cur = fk_tcp(self._q_cmd)
@@ -158,7 +158,7 @@ class ScriptedExpert:
                    np.array([xy[0], xy[1], self._grasp_z + PRE_GRASP_ABOVE])]
             self._cartesian(pts, self._yaw, TRAVEL_SPEED, grip=0.0)
         elif phase == "descend":
-            T_obj = w.object_pose(sc.target)  # re-read: the object may have been nudged
+            T_obj = w.object_pose(target)  # re-read: the object may have been nudged
             xy = T_obj[:2, 3]
             here = fk_tcp(self._q_cmd)[:3, 3]
             grasp = np.array([xy[0], xy[1], self._grasp_z])
@@ -208,14 +208,14 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------------------------------- geometry
     def _holding(self) -> bool:
-        w, sc = self._world, self._scenario
-        assert w is not None and sc is not None and sc.target is not None
-        rose = float(w.object_center(sc.target)[2]) - self._start_z
+        w, target = self._world, self._target
+        assert w is not None and target is not None
+        rose = float(w.object_center(target)[2]) - self._start_z
         return rose > LIFTED_MIN and w.gripper_opening > 0.004
 
     def _others(self) -> list[str]:
-        assert self._world is not None and self._scenario is not None
-        return [n for n in self._world.object_names if n != self._scenario.target]
+        assert self._world is not None
+        return [n for n in self._world.object_names if n != self._target]
 
     def _travel_z(self) -> float:
         """TCP height for free-space moves: finger tips CLEARANCE above every object top and the bin rim."""
@@ -244,7 +244,7 @@ class ScriptedExpert:
         base = math.atan2(axis[1], axis[0])
         cur = fk_tcp(self._q_cmd)
         cur_yaw = math.atan2(cur[1, 1], cur[0, 1])
-        spec_top = float(T_obj[2, 3]) + w.object_spec(self._scenario.target).height  # type: ignore[union-attr]
+        spec_top = float(T_obj[2, 3]) + w.object_spec(str(self._target)).height
         best: tuple[float, float] | None = None
         for yaw in (base, base + math.pi):
             # wrist camera body position at the grasp pose (flange -x side, ur10e.T_FLANGE_WRISTCAM)
@@ -310,3 +310,47 @@ class ScriptedExpert:
                 q = res.q
             done_len += length
 
+
+
+class ScriptedExpert(PickPlacePlanner):
+    """The demonstration generator as a policy: privileged, it plans on the simulator's ground truth.
+
+    `act` ignores both observations (None is fine where no images are wanted, e.g. benchmarks); they are
+    what a recorder keeps beside the action.
+    """
+
+    name = "expert"
+    privileged = True
+    needs_grounding = False
+
+    def __init__(self, *, speed_fraction: float = SPEED_FRACTION) -> None:
+        super().__init__(speed_fraction=speed_fraction)
+        self.info: dict = {}
+
+    def reset(self, context: EpisodeContext) -> None:
+        if context.privileged is None:
+            raise ValueError("the scripted expert is privileged: reset it with EpisodeContext.privileged "
+                             "(the world and the scenario's target)")
+        self.begin(context.privileged.world, context.privileged.target)
+
+    def act(self, grounded: GroundedObservation | None, obs: Observation | None) -> np.ndarray:
+        del grounded, obs
+        action = self.next_target()
+        self.info = {"phase": self._phase}
+        return action
+
+    @property
+    def status(self) -> PolicyStatus:
+        return PolicyStatus(done=self._done, abstained=self.abstained, reason=self.reason, phase=self._phase)
+
+    def close(self) -> None:
+        pass
+
+
+def _make_expert(arg: str, /, **options: object) -> ScriptedExpert:
+    if arg:
+        raise ValueError(f"expert takes no argument, got {arg!r}")
+    return ScriptedExpert(**options)  # type: ignore[arg-type]
+
+
+register_policy("expert", _make_expert)

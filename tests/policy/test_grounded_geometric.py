@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from obeyed_core.episode.runner import EpisodeRunner
 from obeyed_core.geometry.colorize import colorize_depth
-from obeyed_core.policy.geometric import decode_depth, estimate_target
-from obeyed_core.policy.sim import make_sim_policy
-from obeyed_core.sim.episode import run_episode
+from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.policy.geometric import GroundedGeometricPolicy, decode_depth, estimate_target
 from obeyed_core.sim.scenarios import sample_scenario
 
 
@@ -34,24 +34,26 @@ def test_estimate_target_finds_centre_top_and_narrow_axis() -> None:
     assert estimate_target(pts[:10], "test") is None  # too few points to trust
 
 
+def _run(world, scenario, max_steps: int):  # noqa: ANN001, ANN202
+    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
+                                  config=GrounderConfig(crossview="geometric"))
+    try:
+        return EpisodeRunner(world, scenario, GroundedGeometricPolicy(), grounding=grounder,
+                             max_steps=max_steps).run()
+    finally:
+        grounder.close()
+
+
 @pytest.mark.sim
 def test_grounded_geometric_picks_the_target(sim_world) -> None:  # noqa: ANN001
-    policy = make_sim_policy("grounded-geometric")
-    try:
-        result = run_episode(sim_world, sample_scenario("distractors", k=1, seed=4), policy, max_steps=250)
-    finally:
-        policy.close()
+    result = _run(sim_world, sample_scenario("distractors", k=1, seed=4), max_steps=250)
     assert result.success, result.reason
     assert not result.abstained
 
 
 @pytest.mark.sim
 def test_grounded_geometric_abstains_when_grounding_rejects(sim_world) -> None:  # noqa: ANN001
-    policy = make_sim_policy("grounded-geometric")
-    try:
-        result = run_episode(sim_world, sample_scenario("absent", seed=2), policy, max_steps=50)
-    finally:
-        policy.close()
+    result = _run(sim_world, sample_scenario("absent", seed=2), max_steps=50)
     assert result.abstained and result.success
     assert result.steps == 1
     assert "not in the base view" in result.reason

@@ -26,6 +26,7 @@ import websockets.asyncio.server as _server
 import websockets.frames
 
 from obeyed_core.policy import (
+    EpisodeContext,
     OpenpiPolicy,
     PolicyConnectionError,
     PolicyProtocolError,
@@ -230,7 +231,7 @@ EXPECTED_LAYOUT = {  # written out from openpi's examples, independently of keym
 def test_observation_keys_shapes_dtypes_arrive_as_sent(server: OpenpiStyleServer, preset: str) -> None:
     grounded, obs = make_inputs()
     with client(server, keymap=preset) as policy:
-        policy.reset("put the can in the grey bin")
+        policy.reset(EpisodeContext("put the can in the grey bin"))
         assert policy.metadata == {"robot": "test", "action_horizon": 50}
         policy.act(grounded, obs)
     (got,) = server.requests
@@ -250,7 +251,7 @@ def test_other_image_sizes_are_resized_with_pad(server: OpenpiStyleServer) -> No
     grounded, obs = make_inputs()
     grounded.base.policy_image = np.full((540, 720, 3), 200, np.uint8)  # not yet 224 x 224
     with client(server, keymap="libero") as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         policy.act(grounded, obs)
     img = server.requests[0]["observation/image"]
     assert img.shape == (224, 224, 3)
@@ -270,7 +271,7 @@ def test_build_observation_rejects_a_wrong_state() -> None:
 def test_chunks_of_50_are_executed_10_at_a_time(server: OpenpiStyleServer) -> None:
     grounded, obs = make_inputs()
     with client(server) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         actions, queried = [], []
         for _ in range(11):
             actions.append(policy.act(grounded, obs))
@@ -286,11 +287,11 @@ def test_chunks_of_50_are_executed_10_at_a_time(server: OpenpiStyleServer) -> No
 def test_action_horizon_is_configurable_and_reset_drops_the_chunk(server: OpenpiStyleServer) -> None:
     grounded, obs = make_inputs()
     with client(server, action_horizon=3) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         for _ in range(7):
             policy.act(grounded, obs)
         assert len(server.requests) == 3  # steps 0-2, 3-5, 6
-        policy.reset("again")
+        policy.reset(EpisodeContext("again"))
         np.testing.assert_array_equal(policy.act(grounded, obs), ChunkPolicy.value(3, 0))
     assert server.requests[-1]["prompt"] == "again"
 
@@ -298,7 +299,7 @@ def test_action_horizon_is_configurable_and_reset_drops_the_chunk(server: Openpi
 def test_a_chunk_shorter_than_the_horizon_is_executed_whole() -> None:
     grounded, obs = make_inputs()
     with OpenpiStyleServer(ChunkPolicy(chunk=4, dim=7)) as srv, client(srv, action_horizon=10) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         out = [policy.act(grounded, obs) for _ in range(5)]
         assert len(srv.requests) == 2 and policy.info["chunk_len"] == 4
     np.testing.assert_array_equal(out[3], ChunkPolicy.value(0, 3))
@@ -308,7 +309,7 @@ def test_a_chunk_shorter_than_the_horizon_is_executed_whole() -> None:
 def test_info_records_server_timing_and_round_trip(server: OpenpiStyleServer) -> None:
     grounded, obs = make_inputs()
     with client(server, action_horizon=1) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         policy.act(grounded, obs)
         first = dict(policy.info)
         policy.act(grounded, obs)
@@ -323,7 +324,7 @@ def test_info_records_server_timing_and_round_trip(server: OpenpiStyleServer) ->
 def test_too_few_action_dims_is_a_clear_error() -> None:
     grounded, obs = make_inputs()
     with OpenpiStyleServer(ChunkPolicy(dim=6)) as srv, client(srv) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         with pytest.raises(PolicyProtocolError, match="6 dims but OBEYED needs >= 7"):
             policy.act(grounded, obs)
 
@@ -337,7 +338,7 @@ def test_too_few_action_dims_is_a_clear_error() -> None:
 def test_unusable_replies_are_refused(reply: dict[str, Any], match: str) -> None:
     grounded, obs = make_inputs()
     with OpenpiStyleServer(lambda _obs: dict(reply)) as srv, client(srv) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         with pytest.raises(PolicyProtocolError, match=match):
             policy.act(grounded, obs)
 
@@ -345,11 +346,12 @@ def test_unusable_replies_are_refused(reply: dict[str, Any], match: str) -> None
 def test_abstains_without_asking_the_server_when_grounding_rejected(server: OpenpiStyleServer) -> None:
     grounded, obs = make_inputs(rejected=True)
     with client(server) as policy:
-        policy.reset("put the can in the grey bin")
+        policy.reset(EpisodeContext("put the can in the grey bin"))
         hold = policy.act(grounded, obs)
-        assert policy.done and policy.info["abstained"] and policy.info["reason"] == "no can in view"
-        policy.reset("again")
-        assert not policy.done
+        assert policy.status.done and policy.status.abstained and policy.info["reason"] == "no can in view"
+        assert "no can in view" in policy.status.reason
+        policy.reset(EpisodeContext("again"))
+        assert not policy.status.done and not policy.status.abstained
     np.testing.assert_array_equal(hold, Q)
     assert server.requests == []
 
@@ -367,7 +369,7 @@ def test_server_exception_surfaces_with_its_traceback_and_the_next_request_recon
 
     grounded, obs = make_inputs()
     with OpenpiStyleServer(flaky) as srv, client(srv) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         with pytest.raises(PolicyServerError) as err:
             policy.act(grounded, obs)
         assert "Traceback (most recent call last)" in err.value.traceback
@@ -383,7 +385,7 @@ def test_dead_server_gives_a_clear_error_within_the_timeout() -> None:
     policy = OpenpiPolicy(host="127.0.0.1", port=port, connect_timeout=1.0)
     t0 = time.monotonic()
     with pytest.raises(PolicyConnectionError) as err:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
     elapsed = time.monotonic() - t0
     assert 0.9 <= elapsed < 3.0
     msg = str(err.value)
@@ -403,7 +405,7 @@ def test_waits_for_a_server_that_is_still_starting() -> None:
     grounded, obs = make_inputs()
     policy = OpenpiPolicy(host="127.0.0.1", port=port, connect_timeout=8.0)
     try:
-        policy.reset("x")  # blocks until the server is up
+        policy.reset(EpisodeContext("x"))  # blocks until the server is up
         np.testing.assert_array_equal(policy.act(grounded, obs), ChunkPolicy.value(0, 0))
     finally:
         policy.close()
@@ -419,7 +421,7 @@ def test_a_server_that_stops_answering_times_out() -> None:
     grounded, obs = make_inputs()
     with OpenpiStyleServer(slow) as srv:
         policy = client(srv, response_timeout=0.3)
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         t0 = time.monotonic()
         with pytest.raises(PolicyConnectionError, match="no reply within 0.3 s"):
             policy.act(grounded, obs)
@@ -430,7 +432,7 @@ def test_a_server_that_stops_answering_times_out() -> None:
 def test_reconnects_once_after_the_server_drops_the_connection(server: OpenpiStyleServer) -> None:
     grounded, obs = make_inputs()
     with client(server, action_horizon=1) as policy:
-        policy.reset("x")
+        policy.reset(EpisodeContext("x"))
         policy.act(grounded, obs)
         server.drop_next = 1
         np.testing.assert_array_equal(policy.act(grounded, obs), ChunkPolicy.value(1, 0))
@@ -501,8 +503,8 @@ def test_register_policy_refuses_to_shadow_a_prefix() -> None:
 @pytest.mark.sim
 def test_openpi_policy_drives_a_sim_episode_behind_the_grounder(sim_world: Any) -> None:
     """The whole loop: sim frames → PerceptionGrounder → ur5 observation → openpi-style server → arm."""
-    from obeyed_core.policy.sim import make_sim_policy
-    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.episode.runner import EpisodeRunner
+    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
     from obeyed_core.sim.scenarios import sample_scenario
 
     def hold(obs: dict[str, Any]) -> dict[str, Any]:  # a chunk that keeps the arm where it is
@@ -510,16 +512,21 @@ def test_openpi_policy_drives_a_sim_episode_behind_the_grounder(sim_world: Any) 
         return {"actions": np.tile(q, (50, 1))}
 
     with OpenpiStyleServer(hold, metadata={"action_horizon": 50}) as srv:
-        runner = make_sim_policy(f"openpi:127.0.0.1:{srv.port}", connect_timeout=5.0, response_timeout=10.0)
+        policy = make_policy(f"openpi:127.0.0.1:{srv.port}", connect_timeout=5.0, response_timeout=10.0)
+        grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
+                                      config=GrounderConfig(crossview="geometric"))
+        runner = EpisodeRunner(sim_world, sample_scenario("distractors", k=1, seed=0), policy, grounding=grounder,
+                               max_steps=21)
         try:
-            result = run_episode(sim_world, sample_scenario("distractors", k=1, seed=0), runner, max_steps=21)
+            result = runner.run()
         finally:
-            runner.close()
-    assert result.steps == 21 and not result.success  # holding still picks nothing: judged as failure
+            policy.close()
+            grounder.close()
+    assert result.steps == 21 and not result.success and result.cut_at_limit  # holding still picks nothing
     assert len(srv.requests) == 3  # 21 steps at H = 10 actions per chunk
     first = srv.requests[0]
     assert first["base_rgb"].shape == (224, 224, 3) and first["base_rgb"].dtype == np.uint8
     assert first["wrist_rgb"].shape == (224, 224, 3) and first["joints"].shape == (6,)
     assert first["prompt"] == sample_scenario("distractors", k=1, seed=0).instruction
     assert first["base_rgb"].any()  # the grounded view: target, bin and arm in masked depth
-    assert runner.last is not None and not runner.last.rejected
+    assert runner.grounded is not None and not runner.grounded.rejected

@@ -22,7 +22,7 @@ from openpi_client import msgpack_numpy as openpi_msgpack  # noqa: E402
 from openpi_client import websocket_client_policy as openpi_ws  # noqa: E402
 
 from obeyed_core.geometry.resize import resize_with_pad  # noqa: E402
-from obeyed_core.policy import OpenpiPolicy, build_observation, msgpack_numpy  # noqa: E402
+from obeyed_core.policy import EpisodeContext, OpenpiPolicy, build_observation, msgpack_numpy  # noqa: E402
 from obeyed_core.policy.keymaps import convert_to_uint8  # noqa: E402
 
 pytestmark = pytest.mark.timeout(30)
@@ -145,7 +145,7 @@ def test_our_requests_are_byte_identical_to_openpi_clients(preset: str) -> None:
             theirs._ws.close()
         with OpenpiPolicy(host="127.0.0.1", port=server.port, keymap=preset, api_key="k",
                           connect_timeout=5, response_timeout=5) as ours:
-            ours.reset("put the can in the grey bin")
+            ours.reset(EpisodeContext("put the can in the grey bin"))
             ours.act(grounded, obs)
         sent_by_openpi, sent_by_us = server.raw_requests
         assert isinstance(sent_by_us, bytes) and sent_by_us == sent_by_openpi

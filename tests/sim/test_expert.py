@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from obeyed_core.sim.episode import EpisodeResult, run_episode, wilson_interval
+from obeyed_core.episode.meta import Outcome
+from obeyed_core.episode.runner import EpisodeRunner, wilson_interval
+from obeyed_core.policy.base import EpisodeContext, PolicyStatus
 from obeyed_core.sim.expert import SPEED_FRACTION, ScriptedExpert
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME
@@ -16,7 +19,9 @@ from obeyed_core.types import Observation
 
 
 class _Trace:
-    """Records what a recorder would: actions, proprioception and the target's height per step."""
+    """A recording for the runner: actions, proprioception and the target's height per step."""
+
+    path = Path("trace.mcap")
 
     def __init__(self, world: SimWorld, target: str | None) -> None:
         self.world, self.target = world, target
@@ -26,8 +31,9 @@ class _Trace:
         self.opening: list[float] = []
         self.shapes: set[tuple[int, ...]] = set()
 
-    def __call__(self, step: int, obs: Observation, action: np.ndarray) -> None:
-        assert step == len(self.actions)
+    def add_step(self, t: float, obs: Observation, grounded: object, action: np.ndarray, *,
+                 T_world_tcp: np.ndarray | None = None) -> None:
+        assert t == pytest.approx(len(self.actions) / 10.0) and T_world_tcp is not None
         assert obs.wrist.depth is not None
         self.shapes.add(obs.base.rgb.shape)
         self.actions.append(action.copy())
@@ -35,6 +41,14 @@ class _Trace:
         self.opening.append(self.world.gripper_opening)
         if self.target:
             self.target_z.append(float(self.world.object_center(self.target)[2]))
+
+    def finish(self, outcome: Outcome) -> Path:
+        self.outcome = outcome
+        return self.path
+
+
+def run(world: SimWorld, sc: Scenario, policy: object, trace: _Trace | None = None, max_steps: int = 300) -> Outcome:
+    return EpisodeRunner(world, sc, policy, recording=trace, max_steps=max_steps).run()  # type: ignore[arg-type]
 
 
 @pytest.fixture
@@ -55,12 +69,12 @@ def test_expert_picks_the_target_into_the_bin(small_world: SimWorld, seed: int) 
     sc = sample_scenario("distractors", k=0, seed=seed)
     trace = _Trace(sim_world, sc.target)
     expert = ScriptedExpert()
-    result = run_episode(sim_world, sc, expert, on_step=trace)
+    result = run(sim_world, sc, expert, trace)
     assert trace.shapes == {(135, 180, 3)}
-    assert isinstance(result, EpisodeResult)
+    assert isinstance(result, Outcome) and trace.outcome == result
     assert result.success, result.reason
     assert not result.abstained and result.target == sc.target and result.in_bin == (sc.target,)
-    assert expert.done and result.steps == len(trace.actions) < 300
+    assert expert.status.done and result.steps == len(trace.actions) < 300
     acts = np.array(trace.actions)
     # 10 Hz joint targets never ask for more than the expert's share of the UR10e speed limits
     dq = np.abs(np.diff(np.concatenate([Q_HOME[None], acts[:, :6]]), axis=0))
@@ -87,8 +101,8 @@ def test_expert_abstains_when_the_target_is_absent(sim_world: SimWorld) -> None:
     assert sc.target is None and sc.queried not in sc.names
     expert = ScriptedExpert()
     trace = _Trace(sim_world, None)
-    result = run_episode(sim_world, sc, expert, on_step=trace)
-    assert result.abstained and result.success and expert.phase == "abstain"
+    result = run(sim_world, sc, expert, trace)
+    assert result.abstained and result.success and expert.status.phase == "abstain"
     assert trace.shapes == {(540, 720, 3)}  # the shared world is back at full size
     assert result.in_bin == ()
     for a in trace.actions:
@@ -99,26 +113,31 @@ def test_expert_abstains_when_the_target_is_absent(sim_world: SimWorld) -> None:
 class _Idle:
     """A policy that never finishes: holds home."""
 
-    done = False
+    name, privileged, needs_grounding, info = "idle", False, False, {}
+    status = PolicyStatus(phase="idle")
 
-    def reset(self, world: SimWorld, scenario: Scenario) -> None:
-        self.world = world
+    def reset(self, context: EpisodeContext) -> None:
+        assert context.privileged is None
 
-    def act(self, obs: Observation) -> np.ndarray:
+    def act(self, grounded: object, obs: Observation) -> np.ndarray:
         return np.concatenate([Q_HOME, [0.0]])
+
+    def close(self) -> None:
+        pass
 
 
 @pytest.mark.sim
-def test_run_episode_reports_why_a_policy_failed(sim_world: SimWorld) -> None:
+def test_the_runner_reports_why_a_policy_failed(sim_world: SimWorld) -> None:
     sc = sample_scenario("distractors", k=1, seed=4)
-    result = run_episode(sim_world, sc, _Idle(), max_steps=3)
+    result = run(sim_world, sc, _Idle(), max_steps=3)
     assert not result.success and result.steps == 3 and not result.abstained
+    assert result.cut_at_limit and result.ended_by == "cut at limit"
     assert "not done after 3 steps" in result.reason and f"{sc.target} is not in the bin" in result.reason
     # an absent scene is not a success for a policy that does not abstain, even if nothing moved
-    absent = run_episode(sim_world, sample_scenario("absent", seed=0), _Idle(), max_steps=2)
+    absent = run(sim_world, sample_scenario("absent", seed=0), _Idle(), max_steps=2)
     assert not absent.success and "did not abstain" in absent.reason
     with pytest.raises(ValueError):
-        run_episode(sim_world, sc, _Idle(), max_steps=0)
+        run(sim_world, sc, _Idle(), max_steps=0)
 
 
 def test_wilson_interval_matches_the_closed_form() -> None:

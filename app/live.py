@@ -21,6 +21,7 @@ from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_l
 from app.scene3d import Scene3D, grounded_cloud, pose_to_wxyz_pos
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
 from app.teleop import TeleopResult
+from obeyed_core.episode.meta import Outcome
 from obeyed_core.sim.objects import BACKGROUNDS
 from obeyed_core.sim.scenarios import (
     DEFAULT_K,
@@ -75,6 +76,8 @@ class LiveView:
         self._last_notice = 0.0
         self._scene_version = -1
         self._count = 0
+        #: Display-side rates (camera panels, Hz), measured and owned by this view's thread.
+        self.rates_hz: dict[str, float] = {}
         self._count_3d = 0
         self._last_3d = 0.0
         self._force_3d = True  # next snapshot updates the 3D view whatever the rate (new scene, drag end)
@@ -193,6 +196,13 @@ class LiveView:
         def _(e: viser.GuiEvent) -> None:
             self._guard(e.client, s.end_episode)
 
+        limit = gui.add_number("Step limit (0.1 s steps)", s.max_steps, min=1, step=10,
+                               hint="episodes longer than this end with the outcome 'cut at limit'")
+
+        @limit.on_update
+        def _(e: viser.GuiEvent) -> None:
+            self._guard(e.client, lambda: s.set_max_steps(int(limit.value)))
+
         self.teleop_md = gui.add_markdown("")
         snap = s.latest()
         wxyz, pos = pose_to_wxyz_pos(snap.tcp if snap is not None else np.eye(4))
@@ -221,7 +231,7 @@ class LiveView:
             fn()
             self._dirty.set()
         except Exception as e:
-            self.session.status.message = f"{type(e).__name__}: {e}"
+            self.session.report(f"{type(e).__name__}: {e}")
             self._notify(client, "Command failed", f"{type(e).__name__}: {e}", color="red")
 
     def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *, color: str = "red") -> None:
@@ -237,9 +247,9 @@ class LiveView:
             self._last_notice = now
             self._notify(self._drag_client, "Teleop: pose refused", res.message)
 
-    def _on_episode_end(self, path: object, outcome: dict) -> None:
-        ok = "success" if outcome.get("success") else "failure"
-        self._notify(None, f"Episode saved ({ok})", f"{path}\n{outcome.get('reason', '')}", color="blue")
+    def _on_episode_end(self, path: object, outcome: Outcome) -> None:
+        ok = "success" if outcome.success else "failure"
+        self._notify(None, f"Episode saved ({ok})", f"{path}\n{outcome.reason}", color="blue")
 
     # ------------------------------------------------------------------------------------------ display
     def stop(self) -> None:
@@ -260,7 +270,7 @@ class LiveView:
             try:
                 self.show(snap)
             except Exception as e:  # a display glitch must not stop the stream
-                self.session.status.message = f"display: {type(e).__name__}: {e}"
+                self.session.report(f"display: {type(e).__name__}: {e}")
 
     def show(self, snap: Snapshot) -> None:
         """Push one snapshot to the browser."""
@@ -287,7 +297,7 @@ class LiveView:
             self._force_3d = True
         now = time.monotonic()
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
-        if self._dragging or self.session.recorder_kind == "teleop" and not self.session.teleop.at_goal(snap.obs.q):
+        if self._dragging or snap.teleop_active and not snap.teleop_at_goal:
             rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
         if rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
             self._last_3d, self._force_3d = now, False
@@ -295,9 +305,8 @@ class LiveView:
             self._show_3d(snap, clouds=self._count_3d % CLOUD_EVERY == 1)
         if now - self._last_status >= STATUS_PERIOD_S:
             self._last_status = now
-            st = snap.status
-            st.rates_hz.update({v: round(p.rate.rate(), 2) for v, p in self.panels.items()})
-            self.session.status.rates_hz.update({v: st.rates_hz[v] for v in VIEWS})
+            self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
+            st = snap.status.with_rates(self.rates_hz)
             self.status_md.content = st.to_markdown()
             self.teleop_md.content = f"**Teleop:** {st.message or 'ready'}  \n**Mode:** {st.mode}"
 

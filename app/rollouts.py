@@ -19,6 +19,7 @@ import viser
 import viser.uplot as vuplot
 
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
+from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.geometry.resize import resize_with_pad
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
 from obeyed_core.sim.ur10e import JOINT_NAMES
@@ -41,18 +42,23 @@ def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: Vi
 
 
 def episode_markdown(path: Path, ep: EpisodeReader) -> str:
-    """The metadata panel: scenario, seed, policy, VLM, outcome, frames."""
-    m, o = ep.meta, ep.outcome or {}
-    sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
-    outcome = ("success" if o.get("success") else "failure") if o else "unfinished (crashed recording?)"
+    """The metadata panel: scenario, seed, policy, VLM, outcome, frames (old recordings' fields too)."""
+    m = EpisodeMeta.from_dict(ep.meta)
+    o = Outcome.from_dict(ep.outcome) if ep.outcome else None
+    if o is None:
+        outcome = "unfinished (crashed recording?)"
+    else:
+        cut = ", cut at the step limit" if o.cut_at_limit else ""
+        outcome = (f"{'success' if o.success else 'failure'}: {o.reason} "
+                   f"(ended by {o.ended_by or '?'}{cut})")
     lines = [
         f"**File:** `{path.name}` ({ep.status})  ",
-        f"**Instruction:** {m.get('instruction', '-')}  ",
-        f"**Scenario:** {m.get('protocol', sc.get('protocol', '?'))} k={m.get('k', '?')} "
-        f"bg={m.get('background', '?')} seed={m.get('seed', '?')}  ",
-        f"**Target:** {m.get('target', '-')}  ",
-        f"**Policy:** {m.get('policy', '?')} ({m.get('controller', '?')}) | **VLM:** {m.get('vlm', '?')}  ",
-        f"**Outcome:** {outcome}: {o.get('reason', '')} (ended by {o.get('ended_by', '?')})  ",
+        f"**Instruction:** {m.instruction or '-'}  ",
+        f"**Scenario:** {m.protocol or m.scenario.get('protocol', '?')} k={m.k if m.k is not None else '?'} "
+        f"bg={m.background or '?'} seed={m.seed if m.seed is not None else '?'}  ",
+        f"**Target:** {m.target or '-'}  ",
+        f"**Policy:** {m.policy or '?'} ({m.controller}) | **VLM:** {m.vlm or '?'} | {m.control_hz:g} Hz  ",
+        f"**Outcome:** {outcome}  ",
         f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
     ]
     return "\n".join(lines)

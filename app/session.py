@@ -1,15 +1,18 @@
 """The live session: one worker thread owns the SAPIEN world, the grounding module, the policy and the recorder.
 
 SAPIEN is not safe to drive from several threads, and browser callbacks arrive on viser's thread pool, so
-every change the operator asks for is queued (`call`) and applied between control ticks by the worker.
-Each tick is one 0.1 s control period (the paper's 10 Hz): act (policy or teleop) on the current grounded
-observation, record that step, advance physics, render both cameras, ground them, publish a `Snapshot`.
-The display side only reads snapshots, so a slow browser never slows the control loop.
+every change the operator asks for is queued (`call` / `submit`) and applied between control ticks by the
+worker. While an episode runs, each tick is one `EpisodeRunner.tick()` (one 0.1 s control period at the
+paper's 10 Hz: ground, act, record, step, observe; then the settle phase and the judgement). Between
+episodes the worker only observes and grounds, for the display. The display side reads only frozen
+`Snapshot`s; session events (teleop refusals, saved episodes) reach listeners through a queue served by
+their own thread, never on the control thread, so a slow listener (the rollout catalog) never slows it.
 
 Episodes: pressing run (or step) starts one for the selected policy; the first accepted teleop command
-starts a teleop one. An episode ends when the policy is done, at `max_steps`, when the operator resets,
-changes scenario or policy, presses "end episode", or the studio stops; each becomes one MCAP file
-(EpisodeRecorder) with the scenario, seed, policy and outcome.
+starts a teleop one. Every episode starts from a fresh reset of the chosen scenario. An episode ends when
+the policy is done, at the step limit (the outcome says "cut at limit"), when the operator resets,
+changes scenario or policy, presses "end episode", or the studio stops; each becomes one MCAP file with
+the typed EpisodeMeta and Outcome.
 """
 
 from __future__ import annotations
@@ -29,11 +32,12 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from app.policies import StudioPolicy, make_studio_policy
 from app.status import LiveStatus
-from app.teleop import TeleopController, TeleopResult
-from obeyed_core.episode.runner import SETTLE_STEPS
-from obeyed_core.record.writer import EpisodeRecorder
+from app.teleop import TeleopController, TeleopPolicy, TeleopResult
+from obeyed_core.episode.meta import EpisodeMeta, Outcome
+from obeyed_core.episode.runner import EpisodeRunner, build_policy
+from obeyed_core.policy.base import Policy
+from obeyed_core.record.episodes import EpisodeRecording
 from obeyed_core.sim import layout
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.types import GroundedObservation, Observation
@@ -57,14 +61,14 @@ class ScenarioChoice:
         return sample_scenario(self.protocol, k=self.k, background=self.background, seed=self.seed)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Snapshot:
-    """One published tick: what the display draws. Arrays are never mutated after publishing."""
+    """One published tick: everything the display draws. Never mutated after publishing."""
 
     seq: int
     obs: Observation
     grounded: GroundedObservation | None
-    status: LiveStatus
+    status: LiveStatus  # a private copy: the worker keeps mutating its own
     object_poses: dict[str, list[float]]
     finger: float  # finger joint position, m (0 = open)
     tcp: np.ndarray  # world-from-TCP 4 x 4 (simulated)
@@ -72,6 +76,18 @@ class Snapshot:
     object_names: list[str] = field(default_factory=list)
     background: str = "none"
     seed: int = 0
+    teleop_active: bool = False  # a teleop episode is running
+    teleop_at_goal: bool = True  # the arm has reached the operator's last accepted pose
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """What listeners hear about, on the event thread: a teleop result or a saved episode."""
+
+    kind: str  # "teleop" | "episode_end"
+    teleop: TeleopResult | None = None
+    path: Path | None = None
+    outcome: Outcome | None = None
 
 
 class RateMeter:
@@ -112,7 +128,7 @@ class LiveSession:
         grounder: a PerceptionGrounder.
         episodes_dir: where the MCAP episodes go.
         policy: the initial policy spec ("expert" or "openpi:HOST:PORT").
-        max_steps: an episode is cut (and recorded as such) after this many control steps.
+        max_steps: an episode is cut (and its outcome says "cut at limit") after this many control steps.
         realtime: sleep to hold the control period; tests may run as fast as the machine allows.
     """
 
@@ -126,22 +142,22 @@ class LiveSession:
         self.teleop = TeleopController()
         self.status = LiveStatus(vlm=str(getattr(grounder, "vlm_label", "")))
         self.policy_spec = policy
-        self.policy: StudioPolicy | None = None
+        self.policy: Policy | None = None
         self.scenario: Scenario | None = None
         self.choice = ScenarioChoice()
         self.instruction = ""
         self.obs: Observation | None = None
         self.grounded: GroundedObservation | None = None
-        self.recorder: EpisodeRecorder | None = None
-        self.recorder_kind = ""  # "policy" | "teleop"
-        self.episode_step = 0
+        self.runner: EpisodeRunner | None = None
+        self.recorder_kind = ""  # "policy" | "teleop" while an episode runs
         self.step = 0
         self.mode = "paused"  # running | paused
         self._step_pending = False
-        self._settle = 0
         self._pending_pose: np.ndarray | None = None
         self._pose_lock = threading.Lock()
         self._cmds: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
+        self._closed = False
+        self._cmd_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cond = threading.Condition()
@@ -151,20 +167,33 @@ class LiveSession:
         self.tick_rate = RateMeter()
         self.tick_ms: deque[float] = deque(maxlen=50)
         self.on_teleop: list[Callable[[TeleopResult], None]] = []
-        self.on_episode_end: list[Callable[[Path, dict[str, Any]], None]] = []
+        self.on_episode_end: list[Callable[[Path, Outcome], None]] = []
+        self._events: queue.Queue[SessionEvent | None] = queue.Queue()
+        self._event_thread: threading.Thread | None = None
         self.errors: deque[str] = deque(maxlen=100)  # recent operator-facing errors, newest last
+
+    @property
+    def episode_step(self) -> int:
+        return self.runner.steps if self.runner is not None else 0
+
+    @property
+    def recorder(self) -> EpisodeRecording | None:
+        """The recording of the running episode (None between episodes)."""
+        return self.runner.recording if self.runner is not None else None  # type: ignore[return-value]
 
     # ------------------------------------------------------------------------------------------ thread
     def start(self, choice: ScenarioChoice | None = None) -> None:
         """Reset to `choice` (synchronously, so the first snapshot exists) and start the control loop."""
-        self.policy = make_studio_policy(self.policy_spec)
+        self.policy = build_policy(self.policy_spec)
         self.status.policy = self.policy.name
         self._reset(choice or self.choice)
+        self._event_thread = threading.Thread(target=self._serve_events, name="obeyed-live-events", daemon=True)
+        self._event_thread.start()
         self._thread = threading.Thread(target=self._run, name="obeyed-live", daemon=True)
         self._thread.start()
 
     def stop(self, timeout: float = 10.0) -> None:
-        """Stop the loop and finish any open episode (its file stays valid)."""
+        """Stop the loop and finish any open episode (its file stays valid); pending calls fail."""
         if self._thread is not None and self._thread.is_alive():
             with contextlib.suppress(Exception):
                 self.call(lambda: self._finish_episode("studio stopped"), timeout=timeout)
@@ -172,16 +201,44 @@ class LiveSession:
             self._thread.join(timeout)
         else:
             self._finish_episode("studio stopped")
+        self._close_commands()
+        self._events.put(None)
+        if self._event_thread is not None:
+            self._event_thread.join(timeout)
+        if self.policy is not None:
+            self.policy.close()
         with self._cond:
             self._cond.notify_all()
 
+    def _close_commands(self) -> None:
+        with self._cmd_lock:
+            self._closed = True
+        while True:
+            try:
+                _, fut = self._cmds.get_nowait()
+            except queue.Empty:
+                return
+            fut.set_exception(RuntimeError("the studio stopped before this command ran"))
+
+    def submit(self, fn: Callable[[], T]) -> Future:
+        """Queue `fn` for the worker and return its Future (fails at once once the studio stopped)."""
+        fut: Future = Future()
+        with self._cmd_lock:
+            if self._closed:
+                fut.set_exception(RuntimeError("the studio has stopped"))
+                return fut
+            self._cmds.put((fn, fut))
+        return fut
+
     def call(self, fn: Callable[[], T], *, timeout: float | None = 30.0) -> T:
         """Run `fn` on the worker between ticks and return its result (directly when already on it)."""
-        if threading.current_thread() is self._thread or self._thread is None or not self._thread.is_alive():
+        if threading.current_thread() is self._thread or self._thread is None:
             return fn()
-        fut: Future = Future()
-        self._cmds.put((fn, fut))
-        return fut.result(timeout=timeout)
+        return self.submit(fn).result(timeout=timeout)
+
+    def report(self, message: str) -> None:
+        """Show an operator-facing message (from any thread: the worker writes it)."""
+        self.submit(lambda: self._note_error(message))
 
     def _drain(self) -> None:
         while True:
@@ -207,6 +264,7 @@ class LiveSession:
             except Exception as e:  # keep the studio alive; the operator sees the error
                 self._note_error(f"tick failed: {type(e).__name__}: {e}")
                 traceback.print_exc()
+                self._abort_episode(e)
                 self.mode = "paused"
                 self._publish()
             self.tick_ms.append((time.monotonic() - t0) * 1e3)
@@ -216,10 +274,27 @@ class LiveSession:
                 # next ticks run back to back until the loop is on schedule again (the average holds).
                 next_t = max(next_t + CONTROL_PERIOD, time.monotonic() - CATCH_UP * CONTROL_PERIOD)
                 time.sleep(max(0.0, next_t - time.monotonic()))
+        self._close_commands()
 
     def _note_error(self, msg: str) -> None:
         self.errors.append(msg)
         self.status.message = msg
+
+    # ------------------------------------------------------------------------------------------ events
+    def _emit(self, event: SessionEvent) -> None:
+        self._events.put(event)
+
+    def _serve_events(self) -> None:
+        """Run listeners off the control thread, in order; a failing listener does not stop the rest."""
+        while (event := self._events.get()) is not None:
+            if event.kind == "teleop" and event.teleop is not None:
+                for cb in list(self.on_teleop):
+                    with contextlib.suppress(Exception):
+                        cb(event.teleop)
+            elif event.kind == "episode_end" and event.path is not None and event.outcome is not None:
+                for cb_end in list(self.on_episode_end):
+                    with contextlib.suppress(Exception):
+                        cb_end(event.path, event.outcome)
 
     # ------------------------------------------------------------------------------------------ snapshots
     def latest(self) -> Snapshot | None:
@@ -234,22 +309,22 @@ class LiveSession:
         return s if s is not None and s.seq > after_seq else None
 
     def _publish(self) -> None:
-        w = self.world
-        self.status.mode = "teleop" if self.recorder_kind == "teleop" and self.mode != "running" else self.mode
-        self.status.step, self.status.episode_step = self.step, self.episode_step
-        self.status.phase = self.policy.phase if self.policy is not None and self.recorder_kind == "policy" else (
-            "teleop" if self.recorder_kind == "teleop" else "-")
-        self.status.recording = str(self.recorder.path) if self.recorder is not None else ""
-        self.status.rates_hz["sim"] = round(self.tick_rate.rate(), 2)
+        w, st = self.world, self.status
+        teleop = self.recorder_kind == "teleop"
+        st.mode = "teleop" if teleop and self.mode != "running" else self.mode
+        st.step, st.episode_step = self.step, self.episode_step
+        st.phase = self.policy.status.phase if self.policy is not None and self.recorder_kind == "policy" else (
+            "teleop" if teleop else "-")
+        st.recording = str(self.recorder.path) if self.recorder is not None else ""
+        st.rates_hz["sim"] = round(self.tick_rate.rate(), 2)
         assert self.obs is not None
         snap = Snapshot(
-            seq=self._seq + 1, obs=self.obs, grounded=self.grounded,
-            status=LiveStatus(**{k: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v)
-                                 for k, v in vars(self.status).items()}),
+            seq=self._seq + 1, obs=self.obs, grounded=self.grounded, status=st.copy(),
             object_poses=w.object_poses(), finger=float(np.mean(w.finger_positions)), tcp=np.asarray(w.tcp_pose),
             scene_version=self._scene_version, object_names=list(w.object_names),
             background=self.scenario.background if self.scenario else "none",
-            seed=self.scenario.seed if self.scenario else 0)
+            seed=self.scenario.seed if self.scenario else 0, teleop_active=teleop,
+            teleop_at_goal=self.teleop.at_goal(self.obs.q))
         with self._cond:
             self._seq = snap.seq
             self._snapshot = snap
@@ -257,25 +332,33 @@ class LiveSession:
 
     # ------------------------------------------------------------------------------------------ one tick
     def _tick(self) -> None:
-        action: np.ndarray | None = None
         pose = self._take_pose()
         if pose is not None:
             self._teleop_pose(pose)
+        runner = self.runner
         if self.mode == "running" or self._step_pending:
-            action = self._policy_action()
-        elif self.recorder_kind == "teleop":
-            action = self.teleop.next_target(self.world.joint_positions)
-        if action is not None:
-            self.world.set_targets(action)
-            self._record(action)
-        self.world.step_control()
+            self._step_pending = False
+            if self.recorder_kind != "policy":
+                self._begin_episode("policy")
+            self._runner_tick()
+        elif runner is not None and self.recorder_kind == "teleop":
+            self._runner_tick()
+        else:
+            self._observe()
         self.step += 1
-        self._observe()
-        if self.recorder is not None and self.episode_step >= self.max_steps:
-            self._finish_episode(f"cut at max_steps={self.max_steps}")
         self._publish()
 
+    def _runner_tick(self) -> None:
+        runner = self.runner
+        assert runner is not None
+        res = runner.tick()
+        self.obs, self.grounded = res.obs, res.grounded
+        self.status.update_from(self.grounded)
+        if res.outcome is not None:
+            self._episode_ended(res.outcome)
+
     def _observe(self) -> None:
+        """Between episodes: watch the scene (the display's frames), grounding it when grounded."""
         self.obs = self.world.observe(self.instruction)
         if self.grounded is not None:
             try:
@@ -302,32 +385,8 @@ class LiveSession:
         self.status.update_from(self.grounded)
         self.status.instruction = self.instruction
 
-    def _policy_action(self) -> np.ndarray | None:
-        assert self.policy is not None and self.obs is not None
-        self._step_pending = False
-        if self.recorder_kind != "policy":
-            self._finish_episode("operator switched to the policy")
-            self.policy.reset(self.world, self.scenario, self.instruction)
-            self._begin_episode("policy", self.policy.name)
-            self._settle = 0
-        if self.policy.done:
-            # As run_episode: let a dropped object come to rest for SETTLE_STEPS periods, then judge.
-            self._settle += 1
-            if self._settle >= SETTLE_STEPS:
-                self._finish_episode("policy done")
-            return None
-        return self.policy.act(self.grounded, self.obs)
-
-    def _record(self, action: np.ndarray) -> None:
-        if self.recorder is None:
-            return
-        assert self.obs is not None
-        self.recorder.add_step(self.episode_step * CONTROL_PERIOD, self.obs, self.grounded, action,
-                               T_world_tcp=np.asarray(self.world.tcp_pose))
-        self.episode_step += 1
-
     # ------------------------------------------------------------------------------------------ episodes
-    def _begin_episode(self, kind: str, policy_name: str) -> None:
+    def _episode_path(self, policy_name: str) -> Path:
         sc = self.scenario
         assert sc is not None
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -337,42 +396,52 @@ class LiveSession:
         while path.exists() or path.with_name(path.name + ".part").exists():
             n += 1
             path = self.episodes_dir / f"{base}-{n}.mcap"
-        meta = {
-            "scenario": sc.to_dict(), "protocol": sc.protocol, "k": sc.k, "background": sc.background,
-            "seed": sc.seed, "instruction": self.instruction, "target": sc.target, "policy": policy_name,
-            "controller": kind, "vlm": self.status.vlm, "source": "obeyed studio",
-            "control_hz": layout.CONTROL_HZ, "image_size": [int(self.obs.base.width), int(self.obs.base.height)]
-            if self.obs is not None else None,
-        }  # fmt: skip
-        self.recorder = EpisodeRecorder(path, meta)
+        return path
+
+    def _begin_episode(self, kind: str) -> None:
+        """End what runs, reset the scenario afresh and start recording a `kind` episode."""
+        sc = self.scenario
+        assert sc is not None and self.policy is not None
+        self._finish_episode("operator switched to the policy" if kind == "policy" else "operator took over (teleop)")
+        policy: Policy = self.policy if kind == "policy" else TeleopPolicy(self.teleop)
+        size = (int(self.obs.base.width), int(self.obs.base.height)) if self.obs is not None else None
+        meta = EpisodeMeta.for_scenario(sc, instruction=self.instruction, policy=policy.name, controller=kind,
+                                        vlm=self.status.vlm, source="obeyed studio", control_hz=layout.CONTROL_HZ,
+                                        max_steps=self.max_steps, image_size=size)
+        recording = EpisodeRecording(self._episode_path(policy.name), meta)
+        self.runner = EpisodeRunner(self.world, sc, policy, grounding=self.grounder, recording=recording,
+                                    max_steps=self.max_steps, instruction=self.instruction,
+                                    control_hz=layout.CONTROL_HZ, controller=kind, observe_while_settling=True)
         self.recorder_kind = kind
-        self.episode_step = 0
+        self._scene_version += 1  # the runner resets the world: the 3D view rebuilds its objects
+        self.obs = self.runner.start()
 
     def _finish_episode(self, ended_by: str) -> Path | None:
-        rec = self.recorder
-        if rec is None:
+        runner = self.runner
+        if runner is None:
             return None
-        self.recorder, kind = None, self.recorder_kind
-        self.recorder_kind = ""
-        abstained = bool(self.policy.abstained) if kind == "policy" and self.policy is not None else False
-        outcome: dict[str, Any] = {"ended_by": ended_by, "abstained": abstained, "controller": kind}
-        if kind == "policy" and self.policy is not None and self.policy.reason:
-            outcome["policy_reason"] = self.policy.reason
-        try:
-            ev = self.world.evaluate(self.scenario, abstained=abstained)
-            outcome |= {"success": bool(ev.success), "reason": ev.reason, "in_bin": list(ev.in_bin)}
-        except Exception as e:
-            outcome |= {"success": False, "reason": f"evaluation failed: {e}"}
-        path = rec.finish(outcome)
-        self.status.last_episode = str(path)
-        self.status.last_outcome = ("success" if outcome.get("success") else "failure") + f" ({outcome['reason']})"
-        self.episode_step = 0
+        path = runner.recording.path if runner.recording is not None else None
+        self._episode_ended(runner.end(ended_by))
+        return path
+
+    def _abort_episode(self, error: BaseException) -> None:
+        if self.runner is not None:
+            self._episode_ended(self.runner.abort(error))
+
+    def _episode_ended(self, outcome: Outcome) -> None:
+        runner, kind = self.runner, self.recorder_kind
+        assert runner is not None
+        self.runner, self.recorder_kind = None, ""
+        path = runner.recording.path if runner.recording is not None else None
+        self.status.last_episode = str(path or "")
+        self.status.last_outcome = outcome.verdict
         if kind == "policy":
             self.mode = "paused"
-        for cb in list(self.on_episode_end):
-            with contextlib.suppress(Exception):
-                cb(path, outcome)
-        return path
+        if kind == "teleop" and outcome.cut_at_limit:
+            self.teleop.reset()
+            self._note_error(f"teleop episode cut at the {self.max_steps}-step limit")
+        if path is not None:
+            self._emit(SessionEvent("episode_end", path=path, outcome=outcome))
 
     # ------------------------------------------------------------------------------------------ teleop
     def _take_pose(self) -> np.ndarray | None:
@@ -384,23 +453,20 @@ class LiveSession:
         if self.mode == "running":
             self.mode = "paused"
         if self.recorder_kind != "teleop":
-            self._finish_episode("operator took over (teleop)")
+            goal, gripper = self.teleop.goal, self.teleop.gripper
             self.teleop.reset()
-            self.teleop.gripper = float(self.world.gripper_command)
-            self._begin_episode("teleop", "teleop")
+            self._begin_episode("teleop")  # a fresh reset of the scenario: the arm starts at home, open
+            self.teleop.goal, self.teleop.gripper = goal, gripper
 
     def _teleop_pose(self, T: np.ndarray) -> TeleopResult:
         res = self.teleop.request(T, self.world.joint_positions)
         if res.ok:
             self._start_teleop()
-            # _start_teleop resets the controller on a new episode: re-apply the accepted goal.
             self.teleop.goal = res.goal.copy()
             self.status.message = ""
         else:
             self.status.message = res.message
-        for cb in list(self.on_teleop):
-            with contextlib.suppress(Exception):
-                cb(res)
+        self._emit(SessionEvent("teleop", teleop=res))
         return res
 
     # ------------------------------------------------------------------------------------------ operator API
@@ -415,9 +481,19 @@ class LiveSession:
 
     def set_gripper(self, closed: bool) -> None:
         def fn() -> None:
-            self._start_teleop()
             self.teleop.gripper = 1.0 if closed else 0.0
+            self._start_teleop()
         self.call(fn)
+
+    def set_max_steps(self, max_steps: int) -> int:
+        """The step limit of the next episodes (the running one keeps its own)."""
+        if int(max_steps) <= 0:
+            raise ValueError(f"max_steps must be a positive number of 0.1 s steps, got {max_steps}")
+
+        def fn() -> int:
+            self.max_steps = int(max_steps)
+            return self.max_steps
+        return self.call(fn)
 
     def reset_scenario(self, choice: ScenarioChoice) -> Scenario:
         return self.call(lambda: self._reset(choice))
@@ -455,9 +531,11 @@ class LiveSession:
 
     def set_policy(self, spec: str) -> str:
         def fn() -> str:
-            policy = make_studio_policy(spec)  # a bad spec raises here and changes nothing
+            policy = build_policy(spec)  # a bad spec raises here and changes nothing
             self._finish_episode("policy changed")
             self.mode = "paused"
+            if self.policy is not None:
+                self.policy.close()
             self.policy, self.policy_spec = policy, spec
             self.status.policy = policy.name
             return policy.name

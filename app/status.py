@@ -7,7 +7,8 @@ whether the gate fired this cycle, the VLM calls so far, per-stage milliseconds,
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import copy
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from obeyed_core.types import GroundedObservation
@@ -39,6 +40,14 @@ class LiveStatus:
     last_outcome: str = ""
     rates_hz: dict[str, float] = field(default_factory=dict)  # measured: sim, base, wrist
     message: str = ""  # last operator-facing message (teleop failures, errors)
+
+    def copy(self) -> LiveStatus:
+        """An independent copy (its dicts and lists too): what a snapshot carries to other threads."""
+        return copy.deepcopy(self)
+
+    def with_rates(self, rates_hz: dict[str, float]) -> LiveStatus:
+        """A copy with `rates_hz` merged in (the display adds the rates it measures itself)."""
+        return replace(self, rates_hz={**self.rates_hz, **rates_hz})
 
     def update_from(self, g: GroundedObservation | None) -> None:
         """Copy the grounding fields of one cycle (or clear them when there is none)."""

@@ -48,7 +48,7 @@ class Studio:
         """The live status as /api/status serves it."""
         snap = self.session.latest()
         st = (snap.status if snap is not None else self.session.status).to_json()
-        st["rates_hz"] = dict(self.session.status.rates_hz)
+        st["rates_hz"] = {**st["rates_hz"], **self.live.rates_hz}  # sim from the worker, views from the display
         st["url"], st["api_url"] = self.url, self.api_url
         st["episodes_dir"] = str(self.episodes_dir)
         return st

@@ -4,7 +4,8 @@ Kept free of viser and SAPIEN so the rules are testable alone: `request` solves 
 closed-form `solve_ik`, branch nearest the current joints) and refuses poses that are out of reach,
 below the table, or that would flip the arm to another IK branch; a refusal leaves the goal, and so the
 arm, where it was. `next_target` walks the commanded joints towards the goal at most the UR10e's joint
-speed per control step (REFERENCE §7), so a fast drag moves the arm smoothly at the control rate.
+speed per control step (120 deg/s base and shoulder, 180 deg/s the
+others), so a fast drag moves the arm smoothly at the control rate.
 """
 
 from __future__ import annotations
@@ -13,9 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from obeyed_core.policy.base import EpisodeContext, PolicyStatus
 from obeyed_core.sim import layout
 from obeyed_core.sim.ik import solve_ik
 from obeyed_core.sim.ur10e import MAX_VELOCITY, fk_tcp
+from obeyed_core.types import GroundedObservation, Observation
 
 
 @dataclass(frozen=True)
@@ -78,9 +81,40 @@ class TeleopController:
         return np.concatenate([self.cmd, [self.gripper]])
 
     def at_goal(self, q_now: np.ndarray, tol: float = 1e-2) -> bool:
-        return self.goal is None or bool(np.max(np.abs(np.asarray(q_now)[:6] - self.goal)) < tol)
+        goal = self.goal  # read once: the worker may reset it to None between two reads
+        return goal is None or bool(np.max(np.abs(np.asarray(q_now)[:6] - goal)) < tol)
 
     @staticmethod
     def tcp_pose(q6: np.ndarray) -> np.ndarray:
         """Where the gizmo snaps back to: the TCP of the given joints."""
         return fk_tcp(np.asarray(q6, np.float64)[:6])
+
+
+class TeleopPolicy:
+    """The operator as a policy: each control step walks the arm towards the controller's goal.
+
+    It never finishes by itself (the operator ends the episode, or the step limit cuts it) and never
+    abstains; it needs no grounding and no ground truth.
+    """
+
+    name = "teleop"
+    privileged = False
+    needs_grounding = False
+
+    def __init__(self, controller: TeleopController) -> None:
+        self.controller = controller
+        self.info: dict = {}
+
+    def reset(self, context: EpisodeContext) -> None:
+        del context  # the controller's goal is the operator's, kept across the episode's reset
+
+    def act(self, grounded: GroundedObservation | None, obs: Observation) -> np.ndarray:
+        del grounded
+        return self.controller.next_target(np.asarray(obs.q, np.float64)[:6])
+
+    @property
+    def status(self) -> PolicyStatus:
+        return PolicyStatus(phase="teleop")
+
+    def close(self) -> None:
+        pass

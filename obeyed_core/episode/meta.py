@@ -55,10 +55,11 @@ class EpisodeMeta:
 
     @classmethod
     def for_scenario(cls, scenario: Any, **kw: Any) -> EpisodeMeta:
-        """Meta of an episode of `scenario` (a sim Scenario); `kw` fills the remaining fields."""
-        return cls(protocol=scenario.protocol, k=scenario.k, background=scenario.background or "",
-                   seed=scenario.seed, instruction=scenario.instruction, target=scenario.target,
-                   scenario=scenario.to_dict(), **kw)
+        """Meta of an episode of `scenario` (a sim Scenario); `kw` fills or overrides the other fields."""
+        base: dict[str, Any] = dict(protocol=scenario.protocol, k=scenario.k, background=scenario.background or "",
+                                    seed=scenario.seed, instruction=scenario.instruction, target=scenario.target,
+                                    scenario=scenario.to_dict())
+        return cls(**(base | kw))
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -20,6 +20,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from obeyed_core.episode.meta import EpisodeMeta
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import MAGIC, CorruptEpisode, EpisodeReader, metadata_values
 from obeyed_core.record.writer import (
@@ -74,13 +75,11 @@ class EpisodeSummary:
 
 
 def _summary_row(path: Path, status: Status, meta: dict[str, Any], **kw: Any) -> EpisodeSummary:
-    def get(key: str, typ: type) -> Any:
-        v = meta.get(key)
-        return v if isinstance(v, typ) and not isinstance(v, bool) else None
-
+    m = EpisodeMeta.from_dict(meta)  # old recordings' field names read the same
+    scenario = meta.get("scenario")
     return EpisodeSummary(
-        path=path, name=episode_name(path), status=status, scenario=get("scenario", str),
-        protocol=get("protocol", str), k=get("k", int), seed=get("seed", int), policy=get("policy", str),
+        path=path, name=episode_name(path), status=status, scenario=scenario if isinstance(scenario, str) else None,
+        protocol=m.protocol or None, k=m.k, seed=m.seed, policy=m.policy or None,
         size_mb=path.stat().st_size / 1e6, meta=meta, **kw,
     )  # fmt: skip
 

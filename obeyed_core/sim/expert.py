@@ -319,7 +319,7 @@ class ScriptedExpert(PickPlacePlanner):
     what a recorder keeps beside the action.
     """
 
-    name = "expert"
+    name = "scripted expert"
     privileged = True
     needs_grounding = False
 

@@ -104,3 +104,99 @@ def test_bad_scenario_changes_nothing(session: LiveSession) -> None:
     with pytest.raises(ValueError):
         session.reset_scenario(ScenarioChoice(protocol="background", k=0, background="none", seed=1))
     assert session.scenario is before
+
+
+def test_teleop_after_an_expert_episode_starts_from_a_fresh_scenario(session: LiveSession) -> None:
+    """After the expert moved the arm (and maybe the target), a teleop episode starts from a fresh reset."""
+    from obeyed_core.sim.ur10e import Q_HOME
+
+    session.reset()
+    session.run()
+    _until(lambda: session.episode_step >= 15)
+    session.pause()
+    moved = session.call(lambda: session.world.joint_positions.copy())
+    assert np.abs(moved - Q_HOME).max() > 0.02  # the expert took the arm away from home
+    tcp = session.call(lambda: np.asarray(session.world.tcp_pose).copy())
+    assert session.teleop_pose_now(tcp).ok  # ends the expert episode, starts teleop from the reset scene
+    _ticks(session, 3)
+    path = session.end_episode()
+    with EpisodeReader(path) as ep:
+        np.testing.assert_allclose(ep.frame(0).q[:6], Q_HOME, atol=0.02)  # recorded from the homed arm
+        assert ep.meta["controller"] == "teleop" and ep.meta["target"] == session.scenario.target
+        assert ep.outcome["success"] is False and ep.outcome["ended_by"] == "ended by operator"
+
+
+def test_a_teleop_episode_at_the_step_limit_says_it_was_cut(session: LiveSession) -> None:
+    session.reset()
+    session.set_max_steps(4)
+    try:
+        tcp0 = session.call(lambda: np.asarray(session.world.tcp_pose).copy())
+        assert session.teleop_pose_now(tcp0).ok
+        _until(lambda: session.recorder_kind == "")
+    finally:
+        session.set_max_steps(600)
+    assert "cut at limit" in session.status.last_outcome
+    with EpisodeReader(Path(session.status.last_episode)) as ep:
+        assert ep.outcome["cut_at_limit"] is True and ep.outcome["ended_by"] == "cut at limit"
+        assert ep.outcome["steps"] == 4 and ep.meta["max_steps"] == 4
+
+
+def test_listeners_run_off_the_control_thread(session: LiveSession) -> None:
+    import threading
+
+    seen: list[str] = []
+    session.on_teleop.append(lambda res: seen.append(threading.current_thread().name))
+    try:
+        far = np.eye(4)
+        far[:3, 3] = (2.5, 0.0, 0.3)
+        session.teleop_pose_now(far)
+        _until(lambda: bool(seen))
+    finally:
+        session.on_teleop.pop()
+    assert seen == ["obeyed-live-events"]
+
+
+def test_published_snapshots_are_frozen_and_own_their_status(session: LiveSession) -> None:
+    import dataclasses
+
+    snap = session.latest()
+    assert snap is not None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        snap.seq = 0  # type: ignore[misc]
+    assert snap.status is not session.status and snap.status.rates_hz is not session.status.rates_hz
+
+
+def test_stop_fails_pending_calls_instead_of_leaving_them_waiting(session: LiveSession, sim_world: SimWorld,
+                                                                  tmp_path: Path) -> None:
+    import threading
+
+    hold = threading.Event()
+    held = threading.Event()
+    session.submit(lambda: held.set() or hold.wait(60))  # park the module's session: one driver per world
+    assert held.wait(30)
+    try:
+        _stop_with_a_stuck_worker(sim_world, tmp_path)
+    finally:
+        hold.set()
+
+
+def _stop_with_a_stuck_worker(sim_world: SimWorld, tmp_path: Path) -> None:
+    import threading
+
+    s = LiveSession(sim_world, PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim"),
+                    episodes_dir=tmp_path, realtime=False)
+    s.start(ScenarioChoice(protocol="distractors", k=1, seed=3))
+    started, gate = threading.Event(), threading.Event()
+    blocker = s.submit(lambda: started.set() or gate.wait(30))  # the worker is stuck in this
+    assert started.wait(30)
+    pending = s.submit(lambda: "ran")
+    t0 = time.monotonic()
+    s.stop(timeout=1.0)  # gives up on the stuck worker after ~1 s per wait
+    assert time.monotonic() - t0 < 10
+    with pytest.raises(RuntimeError, match="stopped"):
+        pending.result(timeout=0)  # failed by stop(), not left waiting for its 30 s timeout
+    with pytest.raises(RuntimeError, match="stopped"):
+        s.call(lambda: "too late", timeout=1.0)
+    gate.set()
+    assert blocker.result(timeout=10)
+    s.grounder.close()

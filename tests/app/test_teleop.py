@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.teleop import TeleopController
 from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, fk_tcp
@@ -63,3 +64,22 @@ def test_next_target_moves_at_most_the_joint_speed_per_step() -> None:
         assert t[6] == 1.0
         q = t[:6]
     assert tc.at_goal(q)
+
+
+def test_at_goal_survives_the_goal_being_reset_mid_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The display asks at_goal while the worker may set goal = None: the check reads the goal once."""
+    c = TeleopController()
+
+    class Flaky:
+        reads = 0
+
+        def __get__(self, obj: object, typ: object = None) -> object:
+            Flaky.reads += 1
+            return Q_HOME.copy() if Flaky.reads == 1 else None
+
+        def __set__(self, obj: object, value: object) -> None:
+            pass
+
+    monkeypatch.setattr(TeleopController, "goal", Flaky(), raising=False)
+    assert c.at_goal(Q_HOME) is True
+    assert Flaky.reads == 1

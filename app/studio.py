@@ -139,7 +139,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     tabs = server.gui.add_tab_group()
     live = LiveView(server, session, scene, tabs)
     rollouts = RolloutBrowser(server, episodes_dir, tabs)
-    session.on_episode_end.append(lambda _p, _o: rollouts.refresh())
+    session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "") else host
     with tabs.add_tab("Masks", viser.Icon.BRUSH):
         server.gui.add_markdown(

@@ -176,7 +176,7 @@ def register_policy(prefix: str, factory: PolicyFactory | Callable[..., Policy],
     known = _REGISTRY.get(prefix)
     if known is not None and known is not factory and not replace:
         raise ValueError(f"policy prefix {prefix!r} is already registered (pass replace=True to override)")
-    _REGISTRY[prefix] = factory  # type: ignore[assignment]
+    _REGISTRY[prefix] = factory
 
 
 def registered_policies() -> list[str]:

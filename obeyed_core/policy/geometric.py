@@ -128,7 +128,8 @@ class PerceivedWorld:
         e = self.estimate
         yaw = e.yaw - math.pi / 2  # local y = (cos yaw_e, sin yaw_e)
         T = np.eye(4)
-        T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+        T[:3, :3] = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
+                              [0.0, 0.0, 1.0]])
         T[:3, 3] = [e.x, e.y, 0.0]
         return T
 

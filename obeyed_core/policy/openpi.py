@@ -30,11 +30,7 @@ from obeyed_core.policy.base import ACTION_DIM, EpisodeContext, Policy, PolicyEr
 from obeyed_core.policy.keymaps import KeyMap, build_observation, get_keymap
 from obeyed_core.types import GroundedObservation, Observation
 
-try:
-    from typing_extensions import override
-except ImportError:  # pragma: no cover - typing_extensions comes with pydantic; skip the decorator without it
-    def override(method):  # type: ignore[no-redef]
-        return method
+from typing_extensions import override  # typing_extensions comes with pydantic
 
 logger = logging.getLogger(__name__)
 

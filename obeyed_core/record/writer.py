@@ -316,7 +316,7 @@ class EpisodeRecorder:
         t_ns = self.start_time_ns + round(t * 1e9)
         for view in VIEWS:
             self._add_view(view, t_ns, obs.frame(view), grounded)
-        seg_ids = {v: _seg_list(obs.frame(v).seg_ids) for v in VIEWS if obs.frame(v).seg_ids is not None}
+        seg_ids: dict[str, list[dict[str, Any]]] = {v: _seg_list(obs.frame(v).seg_ids) for v in VIEWS if obs.frame(v).seg_ids is not None}
         if seg_ids and {**self._seg_ids, **seg_ids} != self._seg_ids:
             self._seg_ids.update(seg_ids)
             self._put("/segmentation_info", t_ns, {"timestamp": fg.stamp(t_ns), "views": dict(self._seg_ids)})

@@ -24,13 +24,12 @@ from typing import Any
 import numpy as np
 import websockets.exceptions
 import websockets.sync.client
+from typing_extensions import override  # typing_extensions comes with pydantic
 
 from obeyed_core.policy import msgpack_numpy
 from obeyed_core.policy.base import ACTION_DIM, EpisodeContext, Policy, PolicyError, PolicyStatus
 from obeyed_core.policy.keymaps import KeyMap, build_observation, get_keymap
 from obeyed_core.types import GroundedObservation, Observation
-
-from typing_extensions import override  # typing_extensions comes with pydantic
 
 logger = logging.getLogger(__name__)
 

@@ -140,8 +140,10 @@ class EpisodeRunner:
             self.start()
         if self.stage == "ended":
             raise RuntimeError("tick() after the episode ended")
-        action = self._act() if self.stage == "acting" else None
-        if self.stage == "settling":
+        action = None
+        if self.stage == "acting":
+            action = self._act()
+        else:
             self._settle()
         assert self.obs is not None
         return StepResult(self.stage, self.steps, self.obs, self.grounded, action, self.outcome)

@@ -20,7 +20,7 @@ import viser.uplot as vuplot
 
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
 from obeyed_core.episode.meta import EpisodeMeta, Outcome
-from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
 from obeyed_core.sim.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
@@ -36,7 +36,7 @@ def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: Vi
     rgb = rv.rgb if rv.rgb is not None else np.zeros((270, 360, 3), np.uint8)
     vg = (grounding or {}).get("views", {}).get(view, {})
     selection = {str(k): [int(m) for m in v] for k, v in vg.get("marks", {}).items()}
-    policy = resize_with_pad(rv.grounded, 224, 224) if rv.grounded is not None else None
+    policy = resize_with_pad(rv.grounded, *POLICY_IMAGE_SIZE) if rv.grounded is not None else None
     return ViewLayers(rgb=rgb, proposals=rv.proposals, selection=selection, grounded=rv.grounded, policy=policy,
                       source=str(vg.get("source", "")))
 

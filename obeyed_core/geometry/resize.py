@@ -11,7 +11,12 @@ import numpy as np
 from PIL import Image
 
 
-def resize_with_pad(image: np.ndarray, height: int = 224, width: int = 224) -> np.ndarray:
+#: The policy's image size (height, width): openpi's Pi-0 / Pi-0 FAST input, 224 x 224 after resize-with-pad.
+POLICY_IMAGE_SIZE = (224, 224)
+
+
+def resize_with_pad(image: np.ndarray, height: int = POLICY_IMAGE_SIZE[0], width: int = POLICY_IMAGE_SIZE[1]
+                    ) -> np.ndarray:
     """Resize keeping the aspect ratio so the image fits height x width, zero-pad centred; uint8 in, uint8 out.
 
     Accepts H x W x C or a batch [..., H, W, C] like openpi.

@@ -24,11 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.types import GroundedObservation, Observation
 
-#: openpi's image size for Pi-0 / Pi-0 FAST (REFERENCE §1: "resized to 224x224, as openpi's resize_with_pad").
-POLICY_IMAGE_SIZE = (224, 224)  # height, width
 #: Our proprioception (types.Observation.q): six joint angles (rad) + binary gripper.
 NUM_JOINTS = 6
 

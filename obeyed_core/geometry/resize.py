@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-
 #: The policy's image size (height, width): openpi's Pi-0 / Pi-0 FAST input, 224 x 224 after resize-with-pad.
 POLICY_IMAGE_SIZE = (224, 224)
 

@@ -19,7 +19,8 @@ import viser
 import viser.uplot as vuplot
 
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
-from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.episode.meta import EpisodeMeta, Outcome
+from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
 from obeyed_core.sim.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
@@ -36,30 +37,36 @@ def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: Vi
     rgb = rv.rgb if rv.rgb is not None else np.zeros((270, 360, 3), np.uint8)
     vg = (grounding or {}).get("views", {}).get(view, {})
     selection = {str(k): [int(m) for m in v] for k, v in vg.get("marks", {}).items()}
-    policy = resize_with_pad(rv.grounded, 224, 224) if rv.grounded is not None else None
+    policy = resize_with_pad(rv.grounded, *POLICY_IMAGE_SIZE) if rv.grounded is not None else None
     return ViewLayers(rgb=rgb, proposals=rv.proposals, selection=selection, grounded=rv.grounded, policy=policy,
                       source=str(vg.get("source", "")))
 
 
 def episode_markdown(path: Path, ep: EpisodeReader) -> str:
-    """The metadata panel: scenario, seed, policy, VLM, outcome, frames."""
-    m, o = ep.meta, ep.outcome or {}
-    if m.get("policy") == "dataset":  # an episode of a dataset or another tool's recording
-        return "\n".join([f"**Dataset:** `{m.get('source', path)}` ({m.get('format', '?')})  ",
-                          f"**Episode:** {m.get('name', '?')}  ", f"**Task:** {m.get('instruction') or '-'}  ",
+    """The metadata panel: scenario, seed, policy, VLM, outcome, frames (old recordings' fields too)."""
+    if ep.meta.get("policy") == "dataset":  # an episode of a dataset or another tool's recording
+        d = ep.meta
+        return "\n".join([f"**Dataset:** `{d.get('source', path)}` ({d.get('format', '?')})  ",
+                          f"**Episode:** {d.get('name', '?')}  ", f"**Task:** {d.get('instruction') or '-'}  ",
                           f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
-                          f"**Mapping:** base `{(m.get('mapping') or {}).get('base')}`, wrist "
-                          f"`{(m.get('mapping') or {}).get('wrist')}`"])
-    sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
-    outcome = ("success" if o.get("success") else "failure") if o else "unfinished (crashed recording?)"
+                          f"**Mapping:** base `{(d.get('mapping') or {}).get('base')}`, wrist "
+                          f"`{(d.get('mapping') or {}).get('wrist')}`"])
+    m = EpisodeMeta.from_dict(ep.meta)
+    o = Outcome.from_dict(ep.outcome) if ep.outcome else None
+    if o is None:
+        outcome = "unfinished (crashed recording?)"
+    else:
+        cut = ", cut at the step limit" if o.cut_at_limit else ""
+        outcome = (f"{'success' if o.success else 'failure'}: {o.reason} "
+                   f"(ended by {o.ended_by or '?'}{cut})")
     lines = [
         f"**File:** `{path.name}` ({ep.status})  ",
-        f"**Instruction:** {m.get('instruction', '-')}  ",
-        f"**Scenario:** {m.get('protocol', sc.get('protocol', '?'))} k={m.get('k', '?')} "
-        f"bg={m.get('background', '?')} seed={m.get('seed', '?')}  ",
-        f"**Target:** {m.get('target', '-')}  ",
-        f"**Policy:** {m.get('policy', '?')} ({m.get('controller', '?')}) | **VLM:** {m.get('vlm', '?')}  ",
-        f"**Outcome:** {outcome}: {o.get('reason', '')} (ended by {o.get('ended_by', '?')})  ",
+        f"**Instruction:** {m.instruction or '-'}  ",
+        f"**Scenario:** {m.protocol or m.scenario.get('protocol', '?')} k={m.k if m.k is not None else '?'} "
+        f"bg={m.background or '?'} seed={m.seed if m.seed is not None else '?'}  ",
+        f"**Target:** {m.target or '-'}  ",
+        f"**Policy:** {m.policy or '?'} ({m.controller}) | **VLM:** {m.vlm or '?'} | {m.control_hz:g} Hz  ",
+        f"**Outcome:** {outcome}  ",
         f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
     ]
     return "\n".join(lines)

@@ -50,7 +50,7 @@ class Studio:
         """The live status as /api/status serves it."""
         snap = self.session.latest()
         st = (snap.status if snap is not None else self.session.status).to_json()
-        st["rates_hz"] = dict(self.session.status.rates_hz)
+        st["rates_hz"] = {**st["rates_hz"], **self.live.rates_hz}  # sim from the worker, views from the display
         st["url"], st["api_url"] = self.url, self.api_url
         st["episodes_dir"] = str(self.episodes_dir)
         return st
@@ -158,7 +158,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     tabs = server.gui.add_tab_group()
     live = LiveView(server, session, scene, tabs)
     rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset)
-    session.on_episode_end.append(lambda _p, _o: rollouts.refresh())
+    session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
     shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
     with tabs.add_tab("Masks", viser.Icon.BRUSH):
         server.gui.add_markdown(

@@ -89,25 +89,30 @@ class Job:
 
 
 # --- the one episode adapter -------------------------------------------------------------------------------
-class _TimedRunner:
-    """A policy in run_episode's shape that times each act() (grounding + policy) and forwards the rest."""
+class _TimedPolicy:
+    """A Policy that times each act() (the policy alone: the runner grounds before it) and forwards the rest."""
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
         self.act_ms: list[float] = []
+        self.name, self.privileged, self.needs_grounding = inner.name, inner.privileged, inner.needs_grounding
 
-    def reset(self, world: Any, scenario: Any) -> None:
+    @property
+    def status(self) -> Any:
+        return self.inner.status
+
+    def reset(self, context: Any) -> None:
         self.act_ms.clear()
-        self.inner.reset(world, scenario)
+        self.inner.reset(context)
 
-    def act(self, obs: Any) -> np.ndarray:
+    def act(self, grounded: Any, obs: Any) -> np.ndarray:
         t = time.perf_counter()
-        action = self.inner.act(obs)
+        action = self.inner.act(grounded, obs)
         self.act_ms.append((time.perf_counter() - t) * 1e3)
         return action
 
-    def __getattr__(self, name: str) -> Any:  # done, abstained, reason, phase, last
-        return getattr(self.inner, name)
+    def close(self) -> None:  # the cache owns the inner policy
+        pass
 
 
 @dataclass
@@ -150,63 +155,77 @@ class _Watch:
         active = [f for f, p in self.phases if p not in ("done",)]
         return min(active[-1] if active else 0, max(steps - 1, 0))
 
-    def runtime(self, act_ms: list[float], wall_s: float, steps: int) -> dict[str, Any]:
-        cyc = [a - g for a, g in zip(act_ms, self.grounding_ms, strict=False)] if self.grounding_ms else act_ms
+    def runtime(self, policy_ms: list[float], wall_s: float, steps: int) -> dict[str, Any]:
+        cycle = [p + g for p, g in zip(policy_ms, self.grounding_ms, strict=False)] if self.grounding_ms else policy_ms
         return {
             "stages_ms": {s: float(np.mean(v)) for s, v in self.stages.items()},
-            "cycle_ms_median": float(np.median(act_ms)) if act_ms else None,
+            "cycle_ms_median": float(np.median(cycle)) if cycle else None,
             "grounding_ms_median": float(np.median(self.grounding_ms)) if self.grounding_ms else None,
             "grounding_s_total": float(np.sum(self.grounding_ms)) / 1e3,
-            "policy_ms_median": float(np.median(cyc)) if cyc else None,
+            "policy_ms_median": float(np.median(policy_ms)) if policy_ms else None,
             "vlm_calls": self.vlm_calls, "vlm_ms_total": self.vlm_ms,
             "vlm_ms_per_call": self.vlm_ms / self.vlm_calls if self.vlm_calls else 0.0,
             "vlm_label": self.vlm_label, "rollout_s": wall_s, "cycles": steps}
 
 
-def _make_policy(cell: Cell, crossview: str, cache: dict) -> Any:
-    """The cell's policy (built once per worker and reused: model-backed segmenters load once)."""
-    from obeyed_core.pipeline import GrounderConfig
-    from obeyed_core.policy.sim import make_sim_policy
+def _make_policy(cell: Cell, crossview: str, cache: dict) -> tuple[Any, Any]:
+    """The cell's policy and, when it acts on grounded views, its grounder (built once per worker and
+    reused: model-backed segmenters load once)."""
+    from obeyed_core.episode.runner import build_policy
+    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 
     key = (cell.policy, cell.segmenter, cell.mode, cell.vlm, crossview)
     if key not in cache:
-        cfg = GrounderConfig(mode=cell.mode, crossview=crossview)  # type: ignore[arg-type]
-        cache[key] = make_sim_policy(cell.policy, vlm=cell.vlm, segmenter=cell.segmenter, config=cfg)
+        policy = build_policy(cell.policy)
+        grounder = None
+        if policy.needs_grounding:
+            cfg = GrounderConfig(mode=cell.mode, crossview=crossview)  # type: ignore[arg-type]
+            grounder = PerceptionGrounder(segmenter=cell.segmenter, vlm=cell.vlm, depth="sim", config=cfg)
+        cache[key] = (policy, grounder)
     return cache[key]
+
+
+def _recording(path: Path, scenario: Any, cell: Cell, *, policy: str, max_steps: int) -> Any:
+    from obeyed_core.episode.meta import EpisodeMeta
+    from obeyed_core.record.episodes import EpisodeRecording
+
+    meta = EpisodeMeta.for_scenario(scenario, policy=policy, vlm=cell.vlm, source="obeyed eval paper",
+                                    max_steps=max_steps,
+                                    extra={"cell": cell.slug, "mode": cell.mode, "segmenter": cell.segmenter})
+    return EpisodeRecording(path, meta)
 
 
 def run_cell_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: int, recording: Path,
                      crossview: str = "geometric", cache: dict | None = None) -> dict[str, Any]:
     """Run one policy episode of `cell`, recorded to `recording`; its outcome, failure frame and runtime."""
-    from obeyed_core.record.episodes import EpisodeRecording, scenario_meta
-    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.episode.runner import EpisodeRunner
 
-    runner = _TimedRunner(_make_policy(cell, crossview, {} if cache is None else cache))
-    rec = EpisodeRecording(recording, {**scenario_meta(scenario, policy=cell.policy, vlm=cell.vlm),
-                                       "cell": cell.slug, "mode": cell.mode, "segmenter": cell.segmenter},
-                           world=world, runner=runner.inner)
+    inner, grounder = _make_policy(cell, crossview, {} if cache is None else cache)
+    policy = _TimedPolicy(inner)
+    rec = _recording(recording, scenario, cell, policy=cell.policy, max_steps=max_steps)
+    runner = EpisodeRunner(world, scenario, policy, grounding=grounder, recording=rec, max_steps=max_steps)
     watch = _Watch()
-
-    def on_step(i: int, obs: Any, action: np.ndarray) -> None:
-        rec.on_step(i, obs, action)
-        phase = str(getattr(runner.inner, "phase", ""))
-        watch.phase(i, phase)
-        g = getattr(runner.inner, "last", None)
-        if g is not None:
-            watch.grounded(i, obs, g, scenario.target, phase)
-
     t0 = time.perf_counter()
     try:
-        res = run_episode(world, scenario, runner, max_steps=max_steps, on_step=on_step)
+        obs = runner.start()
+        while not runner.done:
+            step = runner.tick()
+            if step.action is not None:
+                i, phase = step.steps - 1, str(policy.status.phase)
+                watch.phase(i, phase)
+                if step.grounded is not None:
+                    watch.grounded(i, obs, step.grounded, scenario.target, phase)
+            obs = step.obs
     except BaseException as e:
-        rec.close({"success": False, "abstained": False, "reason": f"error: {e}"})
+        runner.abort(e)
         raise
     wall = time.perf_counter() - t0
-    rec.close(res)
+    res = runner.outcome
+    assert res is not None
     return {"success": bool(res.success), "abstained": bool(res.abstained), "steps": int(res.steps),
             "target": res.target, "reason": res.reason, "in_bin": list(res.in_bin),
             "failure_frame": watch.failure_frame(res.success, res.abstained, res.steps),
-            "phases": watch.phases, "runtime": watch.runtime(runner.act_ms, wall, res.steps)}
+            "phases": watch.phases, "runtime": watch.runtime(policy.act_ms, wall, res.steps)}
 
 
 def run_grounding_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: int, recording: Path,
@@ -217,29 +236,21 @@ def run_grounding_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: i
     """
     from obeyed_core.eval.grounding import evaluate_episode
     from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-    from obeyed_core.record.episodes import EpisodeRecording, scenario_meta
-
     cache = {} if cache is None else cache
     key = ("grounder", cell.segmenter, cell.mode, cell.vlm, crossview)
     if key not in cache:
         cache[key] = PerceptionGrounder(segmenter=cell.segmenter, vlm=cell.vlm, depth="sim",
                                         config=GrounderConfig(mode=cell.mode, crossview=crossview))  # type: ignore[arg-type]
-    rec = EpisodeRecording(recording, {**scenario_meta(scenario, policy="expert", vlm=cell.vlm), "cell": cell.slug,
-                                       "mode": cell.mode, "segmenter": cell.segmenter}, world=world)
+    rec = _recording(recording, scenario, cell, policy="expert", max_steps=max_steps)
     watch = _Watch()
     step = [0]
 
     def on_cycle(obs: Any, g: Any) -> None:
-        rec.on_step(step[0], obs, None, g)
         watch.grounded(step[0], obs, g, scenario.target, "")
         step[0] += 1
 
     t0 = time.perf_counter()
-    try:
-        ep = evaluate_episode(world, scenario, cache[key], max_steps=max_steps, on_cycle=on_cycle)
-    except BaseException as e:
-        rec.close({"success": False, "abstained": False, "reason": f"error: {e}"})
-        raise
+    ep = evaluate_episode(world, scenario, cache[key], max_steps=max_steps, on_cycle=on_cycle, recording=rec)
     wall = time.perf_counter() - t0
     ok = ep.rejection_correct if scenario.target is None else ep.base_correct
     reason = ("grounding correct" if ok else
@@ -247,7 +258,6 @@ def run_grounding_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: i
               if scenario.target is not None else "did not reject the absent target")
     outcome = {"success": bool(ok), "abstained": bool(ep.rejected), "steps": ep.steps, "target": scenario.target,
                "reason": reason, "in_bin": []}
-    rec.close(outcome)
     wrist = ep.wrist_ious
     return {**outcome, "failure_frame": None if ok else 0, "phases": [],
             "grounding": {"base_correct": ep.base_correct, "rejected": ep.rejected,

@@ -22,7 +22,7 @@ from urllib.parse import quote
 import numpy as np
 
 from obeyed_core import atomic
-from obeyed_core.sim.episode import wilson_interval
+from obeyed_core.episode.runner import wilson_interval
 
 STUDIO_URL = "http://127.0.0.1:8080"
 

@@ -220,25 +220,25 @@ def evaluate_rollouts(world, scenarios: Iterable, segmenter: Segmenter | str = "
 
     `progress` is called with the number of frames (steps) evaluated after each one.
     """
-    from obeyed_core.sim.episode import run_episode
+    from obeyed_core.episode.runner import EpisodeRunner
     from obeyed_core.sim.expert import ScriptedExpert
 
     ev = SegmentationEval(segmenter, config, "sim rollouts")
     done = 0
     for sc in scenarios:
-        def on_step(i: int, obs, action, sc=sc) -> None:  # noqa: ANN001
-            nonlocal done
-            if i % config.every_n:
-                return
-            for v in config.views:
-                frame = obs.frame(v)
-                key = {"scenario": sc.protocol, "seed": sc.seed, "step": i, "view": v}
-                ev.add(v, frame, obs.q, sim_ground_truth(frame), "ground_truth", key)
-            done += 1
-            if progress is not None:
-                progress(done)
-
-        run_episode(world, sc, ScriptedExpert(), max_steps=max_steps, on_step=on_step)
+        runner = EpisodeRunner(world, sc, ScriptedExpert(), max_steps=max_steps)
+        obs, i = runner.start(), 0
+        while not runner.done:
+            if runner.stage == "acting" and i % config.every_n == 0:
+                for v in config.views:
+                    frame = obs.frame(v)
+                    key = {"scenario": sc.protocol, "seed": sc.seed, "step": i, "view": v}
+                    ev.add(v, frame, obs.q, sim_ground_truth(frame), "ground_truth", key)
+                done += 1
+                if progress is not None:
+                    progress(done)
+            step = runner.tick()
+            obs, i = step.obs, step.steps
     return ev.report
 
 

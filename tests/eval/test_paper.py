@@ -114,7 +114,7 @@ def _synthetic_doc() -> dict:
 
 
 def test_tables_count_successes_with_wilson_intervals_and_list_failures() -> None:
-    from obeyed_core.sim.episode import wilson_interval
+    from obeyed_core.episode.runner import wilson_interval
 
     t = report.build_tables(_synthetic_doc())
     k7 = t["distractors"][0]["k"][7]

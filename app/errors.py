@@ -51,7 +51,7 @@ async def http_error_handler(request: Request, exc: Exception) -> Response:
         if methods:
             allow = ", ".join(sorted(methods))
             return JSONResponse({"detail": exc.detail}, status_code=405, headers={"Allow": allow})
-    return await http_exception_handler(request, exc)  # type: ignore[arg-type]
+    return await http_exception_handler(request, exc)
 
 
 def _methods_on_path(routes: list[Any], scope: dict[str, Any]) -> set[str]:

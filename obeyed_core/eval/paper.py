@@ -96,10 +96,12 @@ class _TimedPolicy:
         self.inner = inner
         self.act_ms: list[float] = []
         self.name, self.privileged, self.needs_grounding = inner.name, inner.privileged, inner.needs_grounding
+        self.info: dict[str, Any] = inner.info
 
     @property
     def status(self) -> Any:
         return self.inner.status
+
 
     def reset(self, context: Any) -> None:
         self.act_ms.clear()
@@ -109,6 +111,7 @@ class _TimedPolicy:
         t = time.perf_counter()
         action = self.inner.act(grounded, obs)
         self.act_ms.append((time.perf_counter() - t) * 1e3)
+        self.info = self.inner.info
         return action
 
     def close(self) -> None:  # the cache owns the inner policy
@@ -330,7 +333,7 @@ def _worker_world(size: tuple[int, int], shader: str) -> Any:
             import cv2
 
             cv2.setNumThreads(1)
-        _WORLD = SimWorld(WorldConfig(width=size[0], height=size[1], shader=shader))
+        _WORLD = SimWorld(WorldConfig(width=size[0], height=size[1], shader=shader))  # type: ignore[arg-type]
         warm_up(_WORLD)
     return _WORLD
 

@@ -34,9 +34,9 @@ def test_sim_segmenter_still_grounds_exactly(sim_world) -> None:  # noqa: ANN001
     report = evaluate(sim_world, [sc], segmenter="sim", config=GrounderConfig(crossview="vlm"), max_steps=8)
     ep = report.episodes[0]
     assert ep.base_correct and ep.base_iou == pytest.approx(1.0, abs=1e-6)
-    # The same per-frame wrist IoUs as when the oracle read the sim segmenter's own labels; the two 0.0
-    # frames (the gated VLM cross-view losing the target for a cycle) predate the ground-truth labelling.
-    assert ep.wrist_ious == pytest.approx([1.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 1.0], abs=1e-6)
+    # Every wrist frame exact. Before the tracker and gate fixes, frames 2 and 4 were 0.0 here (the gated VLM
+    # cross-view lost the target for a cycle while a new object's track was being confirmed).
+    assert ep.wrist_ious == pytest.approx([1.0] * 8, abs=1e-6)
 
 
 def test_eval_grounding_command_with_tabletop(sim_world, monkeypatch, capsys) -> None:  # noqa: ANN001

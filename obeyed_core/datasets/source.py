@@ -10,6 +10,7 @@ duration_s, instruction (= the episode's task), policy ("dataset"), source (the 
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from types import TracebackType
@@ -37,7 +38,7 @@ def check_include(include: Collection[str] | None) -> set[str]:
     return want
 
 
-class EpisodeSource:
+class EpisodeSource(ABC):
     """Base of every non-MCAP-recording episode: subclasses set the arrays and implement `_frame`."""
 
     path: Path
@@ -93,19 +94,20 @@ class EpisodeSource:
             fr.instruction = str(self.meta.get("instruction", ""))
         return fr
 
+    @abstractmethod
     def _frame(self, i: int, want: set[str]) -> EpisodeFrame:
-        raise NotImplementedError
+        """The images of step `i` for the layers in `want` (each source reads its own storage)."""
 
     def iter_frames(self, *, include: Collection[str] | None = None) -> Iterator[EpisodeFrame]:
         for i in range(len(self)):
             yield self.frame(i, include=include)
 
+    @abstractmethod
     def view_size(self, view: View) -> tuple[int, int] | None:
         """(height, width) of a view's colour images, None when the view is not mapped."""
-        raise NotImplementedError
 
-    def close(self) -> None:
-        pass
+    def close(self) -> None:  # noqa: B027 - sources that hold files override it; the rest hold nothing
+        """Release what the source holds open."""
 
     def __enter__(self) -> EpisodeSource:
         return self

@@ -1,4 +1,4 @@
-"""Headless Chromium for the studio (REFERENCE §9): the launch recipe and the live-rate measurement.
+"""Headless Chromium for the studio (docs/platform-notes.md, headless Chromium): the launch recipe and the live-rate measurement.
 
 Shared by the browser tests and `obeyed bench studio`, so both measure the live stream the same way:
 a MutationObserver on each live <img> counts `src` changes on the browser's own clock.

@@ -1,4 +1,4 @@
-"""What `obeyed ground` writes for one grounded observation (issue 3 §9 contract)."""
+"""What `obeyed ground` writes for one grounded observation: the JSON contract scripts and other tools read."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Set-of-mark overlays and masked reference crops: the visual prompts the VLM reads (paper section IV).
 
-Conventions (REFERENCE §3): a number from 1 inside every proposal mask, placed at the maximum of the
+Conventions (docs/platform-notes.md, set-of-mark conventions): a number from 1 inside every proposal mask, placed at the maximum of the
 distance transform of the 1-px zero-padded mask so it lands inside concave shapes and away from image
 borders; a 2-px inner outline (mask minus its erosion) and a light fill (alpha 0.15) in the mask colour;
 white bold text on a dark box (alpha 0.8); a tab10 + tab20-light palette indexed by mark number, so a
@@ -29,7 +29,7 @@ FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 @dataclass(frozen=True)
 class MarkStyle:
-    """Drawing parameters; the defaults follow microsoft/SoM and the authors' code (REFERENCE §3)."""
+    """Drawing parameters; the defaults follow microsoft/SoM and the authors' code (docs/platform-notes.md, set-of-mark conventions)."""
 
     fill_alpha: float = 0.15
     outline_px: int = 2

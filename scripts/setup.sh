@@ -82,8 +82,8 @@ if [[ ! -f "$STAMP" || "$(cat "$STAMP")" != "$HASH" ]]; then
   "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" || fail "pip install -e .[$EXTRAS]" \
     "read pip's error above; pins live in pyproject.toml"
   if [[ ",$EXTRAS," == *",dev,"* ]]; then
-    # openpi-client 0.1.2 pins numpy < 2; without its deps it works beside numpy 2 (REFERENCE §5) and
-    # lets the tests check our wire format against it. Its deps (msgpack, websockets) are ours already.
+    # openpi-client 0.1.2 pins numpy < 2; without its deps it works beside numpy 2 (docs/platform-notes.md,
+    # openpi wire protocol) and lets the tests check our wire format against it; its deps are ours already.
     "$VENV/bin/python" -m pip install -q --no-deps openpi-client==0.1.2 || fail "installing openpi-client" \
       "pip install --no-deps openpi-client==0.1.2"
   fi

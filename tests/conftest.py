@@ -1,5 +1,5 @@
 """Shared fixtures. The SAPIEN world is built once per test process: its first frame costs ~10 s of
-pipeline compilation, and REFERENCE §8 advises one render decision (one scene) per process."""
+pipeline compilation, and deciding twice per process whether rendering is on can crash (docs/platform-notes.md, SAPIEN on CPU)."""
 
 from __future__ import annotations
 

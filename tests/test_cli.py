@@ -1,4 +1,4 @@
-"""The command-line contracts other tools rely on (issue 2 §3, issue 3 §9), run in-process on the shared world."""
+"""The command-line contracts other tools rely on, run in-process on the shared world."""
 
 from __future__ import annotations
 

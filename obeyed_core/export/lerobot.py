@@ -1,6 +1,6 @@
-"""Recorded episodes -> a LeRobot dataset in format v2.1, the format openpi fine-tunes from (REFERENCE §5, §12).
+"""Recorded episodes -> a LeRobot dataset in format v2.1, the format openpi fine-tunes from (docs/platform-notes.md, openpi wire protocol; LeRobot v2.1).
 
-The files are the ones lerobot 0.3.x writes (REFERENCE §12), so `LeRobotDataset(repo_id, root=out)` and
+The files are the ones lerobot 0.3.x writes (docs/platform-notes.md, LeRobot v2.1), so `LeRobotDataset(repo_id, root=out)` and
 openpi's data loader read the export as they read a dataset lerobot made itself:
 
   meta/info.json               codebase_version "v2.1", totals, chunks_size 1000, fps, splits, path

@@ -71,7 +71,7 @@ class DepthAnythingDepth:
     """Depth Anything (V2) from a local transformers checkpoint folder, on CPU by default.
 
     Uses the PIL image processor because torchvision must stay uninstalled beside the CPU torch
-    (REFERENCE §11). Relative checkpoints return metric=False; metric ones (config
+    (docs/platform-notes.md, offline transformers test models). Relative checkpoints return metric=False; metric ones (config
     `depth_estimation_type == "metric"`) return metres.
     """
 
@@ -97,7 +97,7 @@ class DepthAnythingDepth:
         if (p / "preprocessor_config.json").exists():
             self._processor = transformers.AutoImageProcessor.from_pretrained(str(p), backend="pil")
         else:
-            # Depth Anything V2's published preprocessing (REFERENCE §11).
+            # Depth Anything V2's published preprocessing (docs/platform-notes.md, offline transformers test models).
             self._processor = transformers.DPTImageProcessorPil(
                 size={"height": 518, "width": 518},
                 keep_aspect_ratio=True,

@@ -5,7 +5,7 @@ An openpi policy server applies the input transform of the config it was trained
 any of these layouts; the images are always the grounded views (masked colorized depth or masked RGB), never
 the raw camera frames: that is the point of OBEYED (paper §V).
 
-Presets (REFERENCE §5, read from openpi's examples):
+Presets (read from openpi's examples; docs/platform-notes.md, openpi wire protocol):
 - "ur5": openpi's UR5 example (`examples/ur5/README.md`, `UR5Inputs`): `base_rgb`, `wrist_rgb`, `joints` (6),
   `gripper` (1), `prompt`. It is the layout closest to ours: a 6-joint UR arm with a parallel gripper.
 - "libero": `examples/libero/main.py`: `observation/image`, `observation/wrist_image`, `observation/state`,

@@ -1,4 +1,4 @@
-"""msgpack with numpy arrays, byte for byte the encoding of `openpi_client.msgpack_numpy` (REFERENCE §5).
+"""msgpack with numpy arrays, byte for byte the encoding of `openpi_client.msgpack_numpy` (docs/platform-notes.md, openpi wire protocol).
 
 openpi servers decode requests with exactly this scheme, so every detail matters: map keys are *bytes*
 (msgpack bin), `dtype` is `dtype.str` (e.g. "<f4", "|u1"), `shape` a msgpack array, and the data the raw
@@ -6,7 +6,7 @@ C-order buffer. Object, void (structured) and complex dtypes are refused rather 
 refuses them: msgpack is chosen precisely because decoding it cannot execute code.
 
 We keep our own copy instead of depending on the `openpi-client` wheel because that wheel pins
-numpy < 2 (REFERENCE §5); tests/policy/test_openpi_compat.py checks both produce identical bytes.
+numpy < 2 (docs/platform-notes.md, openpi wire protocol); tests/policy/test_openpi_compat.py checks both produce identical bytes.
 """
 
 from __future__ import annotations

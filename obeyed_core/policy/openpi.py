@@ -1,6 +1,6 @@
 """An openpi policy server as an OBEYED policy: `--policy openpi:HOST:PORT`.
 
-Speaks openpi's websocket protocol exactly as `openpi_client.WebsocketClientPolicy` does (REFERENCE §5;
+Speaks openpi's websocket protocol exactly as `openpi_client.WebsocketClientPolicy` does (docs/platform-notes.md, openpi wire protocol;
 openpi `src/openpi/serving/websocket_policy_server.py`): connect with compression off and no size limit,
 optional `Authorization: Api-Key <key>` header, read the msgpack metadata frame, then one binary msgpack
 request -> one binary reply with `actions` (chunk x dim) and `server_timing`. A *text* frame is the
@@ -8,7 +8,7 @@ server's traceback, sent just before it closes the connection with 1011.
 
 On top of the bare client it does what a robot loop needs and openpi leaves to its examples: it executes
 the first H actions of each chunk and then re-queries (openpi's `ActionChunkBroker`; the paper runs
-H = 10 at 10 Hz, REFERENCE §1), waits for a server that is still starting up but gives up with a clear
+H = 10 at 10 Hz, the paper), waits for a server that is still starting up but gives up with a clear
 message after a deadline, bounds each reply by a timeout, reconnects once when a connection drops, and
 validates the reply before a robot acts on it.
 """
@@ -33,7 +33,7 @@ from obeyed_core.types import GroundedObservation, Observation
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_PORT = 8000  # openpi's scripts/serve_policy.py default (REFERENCE §5)
+DEFAULT_PORT = 8000  # openpi's scripts/serve_policy.py default (docs/platform-notes.md, openpi wire protocol)
 #: Pause between connection attempts while waiting for a server (openpi's client sleeps 5 s; tests need less).
 RETRY_INTERVAL_S = 0.5
 #: How long a close handshake may take before the socket is simply dropped. openpi's server runs inference

@@ -1,8 +1,9 @@
 """What every VLM backend speaks: messages of text and image parts in, one text answer out.
 
-Backends are chosen by a string (DESIGN.md "Principles"): ``openai:URL[#model]`` for an OpenAI-compatible
-server (vLLM / SGLang, REFERENCE §4), ``hf:PATH`` for a local transformers Qwen3-VL checkpoint, ``oracle``
-for the sim oracle (stands in only because no VLM can run on the project's CPU-only machines).
+Backends are chosen by one spec string, the same on the command line and in the studio:
+``openai:URL[#model]`` for an OpenAI-compatible server (vLLM / SGLang; docs/platform-notes.md, VLM serving),
+``hf:PATH`` for a local transformers Qwen3-VL checkpoint, ``oracle`` for the sim oracle (stands in only
+because no VLM can run on the project's CPU-only machines).
 """
 
 from __future__ import annotations

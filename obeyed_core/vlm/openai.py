@@ -1,4 +1,4 @@
-"""OpenAI-compatible chat completions over httpx: how vLLM and SGLang serve Qwen3-VL (REFERENCE §4).
+"""OpenAI-compatible chat completions over httpx: how vLLM and SGLang serve Qwen3-VL (docs/platform-notes.md, VLM serving).
 
 ``POST {base_url}/chat/completions`` with user content as a list of ``text`` and ``image_url`` parts, the
 images as base64 PNG data URLs in prompt order (PNG: lossless, so set-of-mark digits stay sharp).

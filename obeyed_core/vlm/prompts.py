@@ -5,7 +5,7 @@
 3. match_crossview: one prompt with every (name, masked reference crop) pair, then the set-of-mark wrist
    image; which wrist marks show each object.
 
-The selection prompts follow the authors' released prompt (REFERENCE §2): list the valid mark numbers,
+The selection prompts follow the authors' released prompt (docs/platform-notes.md, set-of-mark conventions): list the valid mark numbers,
 `[]` for an absent object, one mark belongs to one object, answer a dict {name: [mark ids]}. JSON is asked
 for, but the parser (parse.py) also reads Python dicts and near-JSON.
 

@@ -21,7 +21,7 @@ def _frame(depth: np.ndarray | None = None, seed: int = 0) -> CameraFrame:
 
 
 def _save_tiny_depth_anything(path: Path, depth_type: str = "relative") -> None:
-    """Config from REFERENCE §11, random weights, plus the PIL processor Depth Anything V2 ships with."""
+    """A tiny config (docs/platform-notes.md, offline transformers test models), random weights, plus the PIL processor Depth Anything V2 ships with."""
     from transformers import (
         DepthAnythingConfig,
         DepthAnythingForDepthEstimation,

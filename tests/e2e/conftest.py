@@ -1,4 +1,4 @@
-"""One studio process and one headless Chromium (REFERENCE §9 recipe) shared by every studio browser test.
+"""One studio process and one headless Chromium (the recipe in docs/platform-notes.md, headless Chromium) shared by every studio browser test.
 
 The browser is Debian's /usr/bin/chromium driven by Playwright's Python package (never `playwright
 install`), with a fresh --user-data-dir. Software WebGL is slow, so pointer input is paced and the page

@@ -127,7 +127,7 @@ def server(episodes: Path) -> Iterator[str]:
 
 
 class Tabs:
-    """New tabs in the shared headless Chromium (tests/e2e/conftest.py: REFERENCE §9 flags, a fresh
+    """New tabs in the shared headless Chromium (tests/e2e/conftest.py: the flags in docs/platform-notes.md, a fresh
     --user-data-dir); every request that does not go to our server is refused and remembered."""
 
     def __init__(self, context: Any, server: str) -> None:

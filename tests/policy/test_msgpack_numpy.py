@@ -1,4 +1,4 @@
-"""The msgpack-numpy wire format (REFERENCE §5), checked against the format itself, not just round trips."""
+"""The msgpack-numpy wire format (docs/platform-notes.md, openpi wire protocol), checked against the format itself, not just round trips."""
 
 from __future__ import annotations
 

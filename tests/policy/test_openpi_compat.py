@@ -1,4 +1,4 @@
-"""Our wire format and client against openpi's own client package (`openpi-client`, REFERENCE §5).
+"""Our wire format and client against openpi's own client package (`openpi-client`, docs/platform-notes.md, openpi wire protocol).
 
 The wheel pins numpy < 2, so it is installed beside numpy 2 with `pip install --no-deps openpi-client==0.1.2`;
 without it these tests skip.

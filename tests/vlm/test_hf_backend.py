@@ -1,4 +1,4 @@
-"""The transformers Qwen3-VL backend on a tiny random checkpoint built here (REFERENCE §11; no downloads)."""
+"""The transformers Qwen3-VL backend on a tiny random checkpoint built here (docs/platform-notes.md, offline transformers test models; no downloads)."""
 
 from __future__ import annotations
 
@@ -177,7 +177,7 @@ def test_select_base_runs_end_to_end(backend: HfQwenVlm) -> None:
 def test_folder_saved_by_the_image_only_processor_loads_too(
     checkpoint: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    # AutoProcessor returns only the tokenizer for such a folder (REFERENCE §11); the backend notices.
+    # AutoProcessor returns only the tokenizer for such a folder (docs/platform-notes.md, offline transformers test models); the backend notices.
     src = HfQwenVlm(str(checkpoint))
     image_only_processor_class()(
         image_processor=src.processor.image_processor,

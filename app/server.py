@@ -73,12 +73,15 @@ def create_app(state: StudioState, access: Any = None) -> FastAPI:
     def status() -> JSONResponse:
         return JSONResponse(_jsonable(state.status_json()))
 
-    @app.get("/api/episodes")
+    @app.get("/api/episodes", responses={409: {"description": "the episodes folder cannot be listed"}})
     def episodes() -> JSONResponse:
+        # A folder replaced or made unreadable while the studio runs is the operator's to fix, not a server
+        # fault: say which path and how, never a 5xx.
         try:
             rows = episode_catalog(Path(state.episodes_dir))
         except OSError as e:
-            raise HTTPException(status_code=500, detail=f"cannot read {state.episodes_dir}: {e}") from e
+            raise HTTPException(status_code=409, detail=f"cannot list the episodes folder {state.episodes_dir}: "
+                                f"{e} (make it a readable folder, or restart with --episodes DIR)") from e
         return JSONResponse({"dir": str(state.episodes_dir), "episodes": rows})
 
     # The mask-correction page and its JSON API, on the same episodes.

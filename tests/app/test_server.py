@@ -52,6 +52,14 @@ def test_missing_episode_folder_is_an_empty_catalog(tmp_path: Path) -> None:
     assert client.get("/api/episodes").json()["episodes"] == []
 
 
+def test_an_episodes_path_that_is_no_folder_is_a_clear_409_not_a_server_error(tmp_path: Path) -> None:
+    not_a_folder = tmp_path / "episodes"
+    not_a_folder.write_text("a file where the episodes folder should be")
+    r = TestClient(create_app(FakeStudio(not_a_folder)), raise_server_exceptions=False).get("/api/episodes")
+    assert r.status_code == 409, r.text
+    assert "is not a folder" in r.json()["detail"] and "--episodes" in r.json()["detail"]
+
+
 def test_static_page_is_served(tmp_path: Path) -> None:
     client = TestClient(create_app(FakeStudio(tmp_path)))
     r = client.get("/static/")

@@ -132,7 +132,7 @@ def test_yolo_segmenter_names_the_extra(blocked: str, tmp_path: Path, monkeypatc
 
 def test_hf_backends_name_the_extra(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     from obeyed_core.geometry.depth import make_depth
-    from obeyed_core.vlm.base import make_vlm
+    from obeyed_core.vlm.registry import make_vlm
 
     monkeypatch.setitem(sys.modules, "transformers", None)
     with pytest.raises(ExtraError, match=r"depth backend 'depth-anything' needs the `hf` extra.*fix: pip"):

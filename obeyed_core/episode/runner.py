@@ -253,6 +253,6 @@ SIM_POLICIES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
 def build_policy(spec: str, **options: Any) -> Policy:
     """The policy a `--policy` string names, the scripted expert included (it registers as "expert")."""
     import obeyed_core.sim.expert  # noqa: F401  (registers "expert" with the policy registry)
-    from obeyed_core.policy.base import make_policy
+    from obeyed_core.policy.registry import make_policy
 
     return make_policy(spec, **options)

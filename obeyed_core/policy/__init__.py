@@ -15,16 +15,18 @@ from obeyed_core.policy.base import (
     EpisodeContext,
     Policy,
     PolicyError,
-    PolicyFactory,
     PolicyStatus,
     Privileged,
     PrivilegedWorld,
+)
+from obeyed_core.policy.keymaps import KEYMAPS, KeyMap, build_observation, get_keymap
+from obeyed_core.policy.registry import (
+    PolicyFactory,
     make_policy,
     register_policy,
     registered_policies,
     split_spec,
 )
-from obeyed_core.policy.keymaps import KEYMAPS, KeyMap, build_observation, get_keymap
 
 if TYPE_CHECKING:
     from obeyed_core.policy.openpi import (

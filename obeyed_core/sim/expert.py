@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from obeyed_core.policy.base import EpisodeContext, PolicyStatus, PrivilegedWorld, register_policy
+from obeyed_core.policy.base import EpisodeContext, PolicyStatus, PrivilegedWorld
+from obeyed_core.policy.registry import register_policy
 from obeyed_core.sim import layout
 from obeyed_core.sim.ik import solve_ik, tcp_pose
 from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, T_FLANGE_WRISTCAM, fk_tcp

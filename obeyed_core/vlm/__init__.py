@@ -12,7 +12,6 @@ from obeyed_core.vlm.base import (
     TextPart,
     VlmClient,
     VlmError,
-    make_vlm,
     merged_hints,
     system,
     user,
@@ -20,6 +19,7 @@ from obeyed_core.vlm.base import (
 from obeyed_core.vlm.oracle import ORACLE_LABEL, SimOracleVlm, answer_from_labels
 from obeyed_core.vlm.parse import ParsedSelection, parse_names, parse_selection
 from obeyed_core.vlm.prompts import match_crossview, parse_instruction, select_base
+from obeyed_core.vlm.registry import make_vlm
 from obeyed_core.vlm.rules import BIN_NAME, RULE_PARSER_LABEL, RuleParse, parse_instruction_rules
 
 __all__ = [

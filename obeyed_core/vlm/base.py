@@ -9,7 +9,6 @@ because no VLM can run on the project's CPU-only machines).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -94,38 +93,9 @@ def merged_hints(messages: list[Message]) -> dict[str, Any]:
 class VlmClient(Protocol):
     """A chat VLM. `label` is shown to users ("openai:http://…#model", "hf:PATH", "sim oracle")."""
 
-    label: str
+    @property
+    def label(self) -> str: ...
 
     def chat(self, messages: list[Message], *, max_tokens: int = 256) -> str:
         """Send the conversation, return the assistant's text. Raises VlmError when the call fails."""
         ...
-
-
-SPEC_HELP = "expected 'openai:URL[#model]' (e.g. openai:http://127.0.0.1:8000/v1), 'hf:PATH' or 'oracle'"
-
-
-def make_vlm(spec: str) -> VlmClient:
-    """Build a backend from its spec string (the CLI's --vlm value)."""
-    s = spec.strip()
-    if s.startswith("openai:"):
-        rest = s[len("openai:") :]
-        url, _, model = rest.partition("#")
-        if not url.startswith(("http://", "https://")):
-            raise ValueError(f"VLM spec {spec!r}: the URL must start with http:// or https://; {SPEC_HELP}")
-        from obeyed_core.vlm.openai import OpenAIVlm
-
-        return OpenAIVlm(url, model=model or None)
-    if s.startswith("hf:"):
-        path = s[len("hf:") :]
-        if not path:
-            raise ValueError(f"VLM spec {spec!r} names no model folder; {SPEC_HELP}")
-        if not Path(path).expanduser().exists():  # before importing torch and transformers (many seconds)
-            raise FileNotFoundError(f"hf:{path}: no such model folder")
-        from obeyed_core.vlm.hf import HfQwenVlm
-
-        return HfQwenVlm(path)
-    if s == "oracle":
-        from obeyed_core.vlm.oracle import SimOracleVlm
-
-        return SimOracleVlm()
-    raise ValueError(f"unknown VLM spec {spec!r}; {SPEC_HELP}")

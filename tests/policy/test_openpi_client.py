@@ -501,6 +501,7 @@ def test_register_policy_refuses_to_shadow_a_prefix() -> None:
 
 
 @pytest.mark.sim
+@pytest.mark.timeout(300)  # renders 21 sim steps (the module's 30 s is for the protocol tests)
 def test_openpi_policy_drives_a_sim_episode_behind_the_grounder(sim_world: Any) -> None:
     """The whole loop: sim frames → PerceptionGrounder → ur5 observation → openpi-style server → arm."""
     from obeyed_core.episode.runner import EpisodeRunner

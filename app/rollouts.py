@@ -22,7 +22,7 @@ from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
 from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
-from obeyed_core.sim.ur10e import JOINT_NAMES
+from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
 
 NO_EPISODE = "(no episodes yet)"

@@ -6,7 +6,7 @@ the cost of each redraw.
 
 The robot is the generated URDF. viser's own `viser.extras.ViserUrdf` needs `yourdfpy`, which viser only
 pulls in with its dev extra; when it is importable we use it, otherwise `UrdfMeshView` draws the same
-URDF's visual meshes and poses them with `ur10e.link_poses`, the library's joint-by-joint mirror of the
+URDF's visual meshes and poses them with `robot.geometry.link_poses`, the library's joint-by-joint mirror of the
 URDF chain. Both follow the same joint angles.
 """
 
@@ -23,9 +23,11 @@ import viser
 import viser.transforms as vtf
 
 from obeyed_core.geometry.camera import backproject
+from obeyed_core.robot.geometry import link_poses
+from obeyed_core.robot.gripper import FINGER_STROKE
+from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.sim import layout
 from obeyed_core.sim.objects import ALL_OBJECTS, background_meshes, object_mesh, split_by_color
-from obeyed_core.sim.ur10e import FINGER_STROKE, JOINT_NAMES, link_poses
 from obeyed_core.types import CameraFrame, GroundedObservation
 
 MAX_CLOUD_POINTS = 5_000  # per view: enough to read an object's shape; cheap to redraw in software WebGL
@@ -98,7 +100,7 @@ def parse_urdf_visuals(urdf_path: Path) -> list[UrdfVisual]:
 
 
 class UrdfMeshView:
-    """The generated URDF's visual meshes, one frame per link, posed by `ur10e.link_poses`."""
+    """The generated URDF's visual meshes, one frame per link, posed by `robot.geometry.link_poses`."""
 
     def __init__(self, server: viser.ViserServer, urdf_path: Path, root: str = "/robot") -> None:
         self._frames: dict[str, viser.FrameHandle] = {}

@@ -25,7 +25,7 @@ from app.security import Access, access_for, announce, insecure_refusal, is_loop
 from app.server import create_app
 from app.session import LiveSession, ScenarioChoice
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.sim.ur10e import write_robot_assets
+from obeyed_core.robot.urdf import write_robot_assets
 from obeyed_core.sim.world import SimWorld, WorldConfig, default_assets_dir
 
 DEFAULT_SCENARIO = ScenarioChoice(protocol="distractors", k=4, background=None, seed=0)

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from obeyed_core.policy.base import EpisodeContext, PolicyStatus
+from obeyed_core.robot.ik import solve_ik
+from obeyed_core.robot.ur10e import MAX_VELOCITY, fk_tcp
 from obeyed_core.sim import layout
-from obeyed_core.sim.ik import solve_ik
-from obeyed_core.sim.ur10e import MAX_VELOCITY, fk_tcp
 from obeyed_core.types import GroundedObservation, Observation
 
 

@@ -22,8 +22,8 @@ from scipy.spatial import cKDTree
 from obeyed_core.geometry.camera import backproject
 from obeyed_core.geometry.colorize import TURBO_RGB
 from obeyed_core.policy.base import EpisodeContext, PolicyError, PolicyStatus
+from obeyed_core.robot.gripper import FINGER_STROKE
 from obeyed_core.sim.objects import GRASP_DEPTH, PAD_HEIGHT, ObjectSpec
-from obeyed_core.sim.ur10e import FINGER_STROKE
 from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
 
 #: Tallest object the policy plans to clear without seeing it (distractors are masked out of its view).

@@ -154,10 +154,11 @@ def capsule_mask(
 def _ur10e_capsules(q6: np.ndarray, gripper: float) -> Sequence[Capsule]:
     """The sim UR10e + 2F-85 capsules; the gripper command maps to finger travel (0 open .. stroke closed)."""
     try:
-        from obeyed_core.sim.ur10e import FINGER_STROKE, link_capsules
+        from obeyed_core.robot.capsules import link_capsules
+        from obeyed_core.robot.gripper import FINGER_STROKE
     except ImportError as e:
         raise ImportError(
-            "segmenter 'tabletop': robot labelling needs obeyed_core.sim.ur10e.link_capsules"
+            "segmenter 'tabletop': robot labelling needs obeyed_core.robot.capsules.link_capsules"
         ) from e
     return link_capsules(q6, float(np.clip(gripper, 0.0, 1.0)) * FINGER_STROKE)
 
@@ -173,7 +174,7 @@ class TabletopSegmenter:
         min_area: smallest component kept, pixels.
         robot_overlap: share of a component inside the projected robot capsules that makes it the robot.
         robot_margin: metres added to every capsule radius (the capsules are an approximation).
-        capsules: (q6, gripper command 0..1) -> capsules; default `obeyed_core.sim.ur10e.link_capsules`.
+        capsules: (q6, gripper command 0..1) -> capsules; default `obeyed_core.robot.capsules.link_capsules`.
     """
 
     min_height: float = 0.01

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from obeyed_core.policy.base import EpisodeContext, PolicyStatus, PrivilegedWorld, register_policy
+from obeyed_core.robot.ik import solve_ik, tcp_pose
+from obeyed_core.robot.ur10e import MAX_VELOCITY, Q_HOME, T_FLANGE_WRISTCAM, fk_tcp
 from obeyed_core.sim import layout
-from obeyed_core.sim.ik import solve_ik, tcp_pose
-from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, T_FLANGE_WRISTCAM, fk_tcp
 from obeyed_core.types import GroundedObservation, Observation
 
 DT = 1.0 / layout.CONTROL_HZ

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
+from obeyed_core.robot.gripper import GRASP_DEPTH, PAD_HEIGHT
 from obeyed_core.sim import layout
 
 Rgb = tuple[float, float, float]
@@ -28,13 +29,7 @@ SectionKind = Literal["ellipse", "rrect"]
 #: The receptacle the world builds; instructions and the VLM name it so (REFERENCE §1, stage 2a).
 BIN_NAME = "grey bin"
 
-#: Robotiq 2F-85 (REFERENCE §7): 85 mm stroke; pads ~4 cm tall along the finger, ~2 cm wide (REFERENCE §8).
-GRIPPER_STROKE = 0.085
-PAD_HEIGHT = 0.04
-PAD_WIDTH = 0.02
-#: Pad centre this far below an object's top in a top-down grasp, so the gripper palm stays above the top.
-GRASP_DEPTH = 0.04
-#: Object friction, static and dynamic (REFERENCE §8: 160/160 lifts with pad and object friction 1.0).
+#: Object friction, static and dynamic (pad and object friction 1.0 gave 160/160 friction lifts).
 FRICTION = 1.0
 
 _ELLIPSE_POINTS = 48  # a multiple of 4, so the outline reaches its exact x / y extents

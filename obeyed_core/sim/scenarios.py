@@ -28,12 +28,11 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPoint, Polygon
 
+from obeyed_core.robot.gripper import GRIPPER_STROKE, PAD_WIDTH
 from obeyed_core.sim import layout
 from obeyed_core.sim.camera_model import base_camera_look_at, project_points
 from obeyed_core.sim.objects import (
     BACKGROUNDS,
-    GRIPPER_STROKE,
-    PAD_WIDTH,
     SEEN_NAMES,
     UNSEEN_NAMES,
     footprint_radius,

@@ -24,6 +24,9 @@ import numpy as np
 import sapien
 import trimesh
 
+from obeyed_core.robot.geometry import ARM_LINK_NAMES, GRIPPER_LINK_NAMES
+from obeyed_core.robot.gripper import FINGER_STROKE
+from obeyed_core.robot.ur10e import Q_HOME
 from obeyed_core.sim import layout
 from obeyed_core.sim.camera_model import base_camera_look_at
 from obeyed_core.sim.objects import (
@@ -37,16 +40,7 @@ from obeyed_core.sim.objects import (
     split_by_color,
 )
 from obeyed_core.sim.scenarios import Scenario
-from obeyed_core.sim.ur10e import (
-    ARM_LINK_NAMES,
-    EFFORT,
-    FINGER_JOINTS,
-    FINGER_STROKE,
-    GRIPPER_LINK_NAMES,
-    JOINT_NAMES,
-    Q_HOME,
-    write_robot_assets,
-)
+from obeyed_core.sim.ur10e import load_robot
 from obeyed_core.types import CameraFrame, Observation, SegInfo, SegKind
 
 Shader = Literal["minimal", "default"]
@@ -56,14 +50,7 @@ Shader = Literal["minimal", "default"]
 CONTROL_PERIOD = 1.0 / layout.CONTROL_HZ
 #: Finger target ramp speed, m/s (REFERENCE §8: closing ramped at ~0.15 m/s).
 FINGER_RAMP_SPEED = 0.15
-#: Finger drive (REFERENCE §8): force mode, stiffness 1e4, damping 300, force limit 50 N.
-FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE_LIMIT = 1e4, 300.0, 50.0
-#: Arm PD gains per joint (force mode, limits = UR10e efforts, REFERENCE §7). Stiff enough that the TCP
-#: tracks a 10 Hz joint-target stream within a few millimetres under gravity compensation.
-ARM_STIFFNESS = np.array([2.0e5, 2.0e5, 1.0e5, 3.0e4, 3.0e4, 3.0e4])
-ARM_DAMPING = np.array([2.0e4, 2.0e4, 1.0e4, 3.0e3, 3.0e3, 3.0e3])
-#: Pad / object friction (REFERENCE §8), and the table / bin surfaces.
-PAD_FRICTION = 1.0
+#: Friction of the table and bin surfaces.
 SURFACE_FRICTION = 0.8
 SETTLE_SECONDS = 0.3
 SPAWN_LIFT = 0.002  # objects start this far above the table so no contact starts interpenetrated
@@ -86,9 +73,6 @@ DECORATION_IDS: dict[str, tuple[int, SegKind]] = {
 # SAPIEN camera axes (+x forward, +y left, +z up) expressed in OpenCV axes (x right, y down, z forward):
 # T_world_cv = T_world_sapien @ _SAPIEN_FROM_CV.
 _SAPIEN_FROM_CV = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)
-
-# Collision groups: shapes sharing a g2 bit and the same g3 id never collide, so no robot self-collision.
-_ROBOT_GROUPS = [1, 1, 1, 7]
 
 
 def stable_segmentation_ids() -> dict[int, SegInfo]:
@@ -295,42 +279,16 @@ class SimWorld:
         self._static_ids[self.bin.per_scene_id] = ID_BIN
 
     def _build_robot(self) -> None:
-        assets = self.config.assets_dir or default_assets_dir()
-        urdf = write_robot_assets(Path(assets))
-        loader = self.scene.create_urdf_loader()
-        loader.fix_root_link = True
-        self.robot = loader.load(str(urdf))
-        if self.robot is None:
-            raise RuntimeError(f"SAPIEN could not load the robot URDF {urdf}")
-        self.robot.set_name("ur10e")
-        self.robot.set_root_pose(sapien.Pose())
-        self.links = {link.name: link for link in self.robot.get_links()}
-        missing = [n for n in (*ARM_LINK_NAMES, *GRIPPER_LINK_NAMES, "tcp_link", "wrist_camera_link")
-                   if n not in self.links]
-        if missing:
-            raise RuntimeError(f"robot URDF {urdf} lacks links {missing}")
-        joints = {j.name: j for j in self.robot.get_active_joints()}
-        names = [j.name for j in self.robot.get_active_joints()]
-        self._arm_idx = np.array([names.index(n) for n in JOINT_NAMES])
-        self._finger_idx = np.array([names.index(n) for n in FINGER_JOINTS])
-        self._arm_joints = [joints[n] for n in JOINT_NAMES]
-        self._finger_joints = [joints[n] for n in FINGER_JOINTS]
-        for j, kp, kd, f in zip(self._arm_joints, ARM_STIFFNESS, ARM_DAMPING, EFFORT, strict=True):
-            j.set_drive_properties(float(kp), float(kd), float(f), "force")
-            j.set_friction(0.0)
-        for j in self._finger_joints:
-            j.set_drive_properties(FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE_LIMIT, "force")
-            j.set_friction(0.0)
-        pad = sapien.physx.PhysxMaterial(PAD_FRICTION, PAD_FRICTION, 0.0)
-        for link in self.robot.get_links():
-            for shape in link.get_collision_shapes():
-                shape.set_collision_groups(_ROBOT_GROUPS)
-                shape.set_physical_material(pad)
+        rig = load_robot(self.scene, Path(self.config.assets_dir or default_assets_dir()))
+        self.robot = rig.articulation
+        self.links = rig.links
+        self._arm_idx, self._finger_idx = rig.arm_idx, rig.finger_idx
+        self._arm_joints, self._finger_joints = rig.arm_joints, rig.finger_joints
         for i, name in enumerate(ARM_LINK_NAMES):
             self._static_ids[self.links[name].entity.per_scene_id] = ARM_ID0 + i
         for i, name in enumerate(GRIPPER_LINK_NAMES):
             self._static_ids[self.links[name].entity.per_scene_id] = GRIPPER_ID0 + i
-        self._tcp_link = self.links["tcp_link"]
+        self._tcp_link = rig.tcp_link
         self._arm_target = Q_HOME.copy()
         self._arm_prev = Q_HOME.copy()
         self._grip_cmd = 0.0

@@ -19,7 +19,9 @@ from app.scene3d import (
     pose7_to_matrix,
     pose_to_wxyz_pos,
 )
-from obeyed_core.sim.ur10e import LINK_GEOMETRY, MATERIAL_RGBA, Q_HOME, link_poses, write_robot_assets
+from obeyed_core.robot.geometry import LINK_GEOMETRY, MATERIAL_RGBA, link_poses
+from obeyed_core.robot.ur10e import Q_HOME
+from obeyed_core.robot.urdf import write_robot_assets
 from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Proposals, Selection
 
 

@@ -108,7 +108,7 @@ def test_bad_scenario_changes_nothing(session: LiveSession) -> None:
 
 def test_teleop_after_an_expert_episode_starts_from_a_fresh_scenario(session: LiveSession) -> None:
     """After the expert moved the arm (and maybe the target), a teleop episode starts from a fresh reset."""
-    from obeyed_core.sim.ur10e import Q_HOME
+    from obeyed_core.robot.ur10e import Q_HOME
 
     session.reset()
     session.run()

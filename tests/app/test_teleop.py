@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.teleop import TeleopController
-from obeyed_core.sim.ur10e import MAX_VELOCITY, Q_HOME, fk_tcp
+from obeyed_core.robot.ur10e import MAX_VELOCITY, Q_HOME, fk_tcp
 
 
 def test_reachable_pose_sets_a_goal_that_reaches_it() -> None:

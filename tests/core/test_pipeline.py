@@ -7,7 +7,7 @@ import pytest
 
 from obeyed_core.eval.grounding import gt_mask, iou, target_mask, visible_unselected
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.sim.ik import solve_ik, tcp_pose
+from obeyed_core.robot.ik import solve_ik, tcp_pose
 from obeyed_core.sim.scenarios import sample_scenario
 from obeyed_core.types import CameraFrame, Observation, Proposals, SegInfo
 

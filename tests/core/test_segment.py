@@ -204,22 +204,24 @@ def test_tabletop_labels_the_robot_from_capsules(scene: tuple[CameraFrame, np.nd
         assert _best_iou(ids == k, p.masks[:3])[0] > 0.8
 
 
-def test_tabletop_uses_the_sim_ur10e_capsules_by_default(
+def test_tabletop_uses_the_ur10e_capsules_by_default(
     scene: tuple[CameraFrame, np.ndarray], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    ur10e = pytest.importorskip("obeyed_core.sim.ur10e")
+    from obeyed_core.robot import capsules
+    from obeyed_core.robot.gripper import FINGER_STROKE
+
     calls: list[tuple[np.ndarray, float]] = []
 
     def fake(q6: np.ndarray, gripper_opening: float = 0.0) -> list[tuple[np.ndarray, np.ndarray, float]]:
         calls.append((q6, gripper_opening))
         return pole_capsules(q6, gripper_opening)
 
-    monkeypatch.setattr(ur10e, "link_capsules", fake)
+    monkeypatch.setattr(capsules, "link_capsules", fake)
     q = np.array([0.1, -1.0, 1.2, 0.0, 1.5, 0.0, 1.0])
     p = TabletopSegmenter().segment(scene[0], q)
     assert p.classes[-1] == "robot_arm"
     np.testing.assert_array_equal(calls[0][0], q[:6])
-    assert calls[0][1] == pytest.approx(ur10e.FINGER_STROKE)  # q[6] = 1 (closed) -> full finger travel
+    assert calls[0][1] == pytest.approx(FINGER_STROKE)  # q[6] = 1 (closed) -> full finger travel
 
 
 def test_tabletop_needs_depth_and_plane_fit_rejects_degenerate_input() -> None:

@@ -11,22 +11,17 @@ import pytest
 import sapien
 import trimesh
 
-from obeyed_core.sim import ik
-from obeyed_core.sim.ik import analytic_solutions, solve_ik, tcp_pose
-from obeyed_core.sim.layout import FOVY_DEG, IMAGE_SIZE
-from obeyed_core.sim.ur10e import (
-    ARM_LINK_NAMES,
+from obeyed_core.robot import ik
+from obeyed_core.robot.capsules import robot_capsules
+from obeyed_core.robot.geometry import ARM_LINK_NAMES, GRIPPER_LINK_NAMES, LINK_MASSES, link_poses
+from obeyed_core.robot.gripper import FINGER_JOINTS, FINGER_STROKE, FINGER_TIP_Z, PAD_SIZE
+from obeyed_core.robot.ik import analytic_solutions, solve_ik, tcp_pose
+from obeyed_core.robot.ur10e import (
     DH_D,
     EFFORT,
-    FINGER_JOINTS,
-    FINGER_STROKE,
-    FINGER_TIP_Z,
-    GRIPPER_LINK_NAMES,
     JOINT_LIMITS,
     JOINT_NAMES,
-    LINK_MASSES,
     MAX_VELOCITY,
-    PAD_SIZE,
     Q_HOME,
     T_CV_SAPIENCAM,
     T_FLANGE_TCP,
@@ -35,10 +30,9 @@ from obeyed_core.sim.ur10e import (
     fk_dh_frames,
     fk_tcp,
     fk_wristcam,
-    link_poses,
-    robot_capsules,
-    write_robot_assets,
 )
+from obeyed_core.robot.urdf import write_robot_assets
+from obeyed_core.sim.layout import FOVY_DEG, IMAGE_SIZE
 
 RNG_SEED = 1234
 

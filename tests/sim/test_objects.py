@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 import trimesh
 
+from obeyed_core.robot.gripper import GRIPPER_STROKE, PAD_HEIGHT
 from obeyed_core.sim import layout
 from obeyed_core.sim.objects import (
     ALL_OBJECTS,
     BACKGROUND_MAX_Z,
     BACKGROUNDS,
     BIN_NAME,
-    GRIPPER_STROKE,
-    PAD_HEIGHT,
     SEEN_OBJECTS,
     UNSEEN_OBJECTS,
     ObjectSpec,

@@ -5,18 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from obeyed_core.robot.geometry import ARM_LINK_NAMES, GRIPPER_LINK_NAMES
+from obeyed_core.robot.gripper import FINGER_STROKE
+from obeyed_core.robot.ik import solve_ik, tcp_pose
+from obeyed_core.robot.ur10e import Q_HOME, fk_tcp, fk_wristcam
 from obeyed_core.sim.camera_model import base_camera_look_at, project_points
-from obeyed_core.sim.ik import solve_ik, tcp_pose
 from obeyed_core.sim.objects import ALL_OBJECTS, BIN_NAME
 from obeyed_core.sim.scenarios import sample_scenario
-from obeyed_core.sim.ur10e import (
-    ARM_LINK_NAMES,
-    FINGER_STROKE,
-    GRIPPER_LINK_NAMES,
-    Q_HOME,
-    fk_tcp,
-    fk_wristcam,
-)
 from obeyed_core.sim.world import ID_BACKGROUND, SimWorld, object_id, stable_segmentation_ids
 from obeyed_core.types import CameraFrame
 

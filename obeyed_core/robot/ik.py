@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from obeyed_core.sim.ur10e import (
+from obeyed_core.robot.ur10e import (
     DH_A,
     DH_ALPHA,
     DH_D,

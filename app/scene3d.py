@@ -23,6 +23,7 @@ import viser
 import viser.transforms as vtf
 
 from obeyed_core.geometry.camera import backproject
+from obeyed_core.robot.cell import BIN_SIZE, BIN_WALL
 from obeyed_core.robot.geometry import link_poses
 from obeyed_core.robot.gripper import FINGER_STROKE
 from obeyed_core.robot.ur10e import JOINT_NAMES
@@ -159,8 +160,8 @@ def _box(name: str, server: viser.ViserServer, lo: tuple[float, float, float], h
 def bin_boxes() -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
     """The grey bin as five boxes (floor + four walls) from `layout`, the numbers the world builds it from."""
     cx, cy = layout.BIN_CENTER
-    sx, sy, h = layout.BIN_SIZE
-    t = layout.BIN_WALL
+    sx, sy, h = BIN_SIZE
+    t = BIN_WALL
     x0, x1, y0, y1 = cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2
     return [((x0, y0, 0.0), (x1, y1, t)),
             ((x0, y0, 0.0), (x1, y0 + t, h)), ((x0, y1 - t, 0.0), (x1, y1, h)),

@@ -22,8 +22,8 @@ from scipy.spatial import cKDTree
 from obeyed_core.geometry.camera import backproject
 from obeyed_core.geometry.colorize import TURBO_RGB
 from obeyed_core.policy.base import EpisodeContext, PolicyError, PolicyStatus
-from obeyed_core.robot.gripper import FINGER_STROKE
-from obeyed_core.sim.objects import GRASP_DEPTH, PAD_HEIGHT, ObjectSpec
+from obeyed_core.policy.planner import CLEARANCE, ObjectSize, PickPlacePlanner
+from obeyed_core.robot.gripper import FINGER_STROKE, FINGER_TIP_BELOW_TCP, GRASP_DEPTH, PAD_HEIGHT
 from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
 
 #: Tallest object the policy plans to clear without seeing it (distractors are masked out of its view).
@@ -115,13 +115,11 @@ class PerceivedWorld:
         # The policy knows only the binary gripper command; the check it feeds treats closed as "holding".
         return FINGER_STROKE / 2 if self.gripper_closed else 0.0
 
-    def object_spec(self, name: str) -> ObjectSpec:
+    def object_spec(self, name: str) -> ObjectSize:
         e = self.estimate
         height = max(e.top, 0.03)
         grasp = max(height - GRASP_DEPTH, min(PAD_HEIGHT / 2.0 + 0.005, height / 2.0))
-        return ObjectSpec(name=name, seen=True, shape="perceived", dimensions=(e.width, e.width, height),
-                          body_rgb=(0, 0, 0), label_rgb=(0, 0, 0), cap_rgb=(0, 0, 0), mass=0.3,
-                          grasp_height=grasp, grasp_width=min(e.width, 0.075))
+        return ObjectSize(height=height, grasp_height=grasp)
 
     def object_pose(self, name: str) -> np.ndarray:
         """Bottom-centre pose with local y along the closing axis (the expert's grasp convention)."""
@@ -137,9 +135,7 @@ class PerceivedWorld:
         return np.array([self.estimate.x, self.estimate.y, self.lifted_z])
 
 
-def _planner_class():  # noqa: ANN202 - the expert module imports the SAPIEN world; load it on first use
-    from obeyed_core.sim.expert import PickPlacePlanner
-
+def _planner_class():  # noqa: ANN202
     class PerceivedPlanner(PickPlacePlanner):
         """The expert's planner, with travel heights that also clear objects the policy cannot see."""
 
@@ -151,8 +147,6 @@ def _planner_class():  # noqa: ANN202 - the expert module imports the SAPIEN wor
 
         @staticmethod
         def _clear(top: float) -> float:
-            from obeyed_core.sim.expert import CLEARANCE, FINGER_TIP_BELOW_TCP
-
             return top + CLEARANCE + FINGER_TIP_BELOW_TCP
 
     return PerceivedPlanner
@@ -191,7 +185,7 @@ class GroundedGeometricPolicy:
 
     def reset(self, context: EpisodeContext) -> None:
         self._instruction = context.instruction
-        self._planner = _planner_class()()
+        self._planner = _planner_class()(control_hz=context.control_hz)
         self._world = None
         self.done = self.abstained = False
         self.reason = ""

@@ -17,10 +17,8 @@ WORKSPACE_X = (0.50, 0.92)
 WORKSPACE_Y = (-0.40, 0.22)
 MIN_GAP = 0.02  # free space between two objects' footprints, metres
 
-# The grey bin (receptacle): centre of its floor, outer size, wall thickness.
+# Where the grey bin (receptacle) stands: the centre of its floor. Its size is robot.cell's.
 BIN_CENTER = (0.70, 0.52)
-BIN_SIZE = (0.34, 0.26, 0.12)  # x, y, height
-BIN_WALL = 0.012
 
 # Cameras (REFERENCE §1): 720 x 540 after the paper's resize + centre crop of a 1280 x 720 RealSense
 # stream, which leaves about 42.5 degrees of vertical field of view.

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
+from obeyed_core.robot.cell import BIN_SIZE
 from obeyed_core.robot.gripper import GRASP_DEPTH, PAD_HEIGHT
 from obeyed_core.sim import layout
 
@@ -517,8 +518,8 @@ def _papers(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, np.ndarray]
             x = rng.uniform(layout.WORKSPACE_X[0] - 0.08, layout.WORKSPACE_X[1] + 0.08)
             y = rng.uniform(layout.WORKSPACE_Y[0] - 0.08, layout.WORKSPACE_Y[1] + 0.04)
             reach = np.hypot(w, h) / 2  # bounding circle of the sheet vs the bin's rectangle
-            gap_x = abs(x - bx) - layout.BIN_SIZE[0] / 2
-            gap_y = abs(y - by) - layout.BIN_SIZE[1] / 2
+            gap_x = abs(x - bx) - BIN_SIZE[0] / 2
+            gap_y = abs(y - by) - BIN_SIZE[1] / 2
             if np.hypot(max(gap_x, 0.0), max(gap_y, 0.0)) > reach:
                 break
         else:  # pragma: no cover - the sampling box lies far from the bin

@@ -28,6 +28,7 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPoint, Polygon
 
+from obeyed_core.robot.cell import BIN_SIZE
 from obeyed_core.robot.gripper import GRIPPER_STROKE, PAD_WIDTH
 from obeyed_core.sim import layout
 from obeyed_core.sim.camera_model import base_camera_look_at, project_points
@@ -235,8 +236,8 @@ def visible_fraction(p: Placement, others: list[Placement], cam: _Camera | None 
 
 
 def _clear_of_bin(x: float, y: float, r: float) -> bool:
-    gx = abs(x - layout.BIN_CENTER[0]) - layout.BIN_SIZE[0] / 2
-    gy = abs(y - layout.BIN_CENTER[1]) - layout.BIN_SIZE[1] / 2
+    gx = abs(x - layout.BIN_CENTER[0]) - BIN_SIZE[0] / 2
+    gy = abs(y - layout.BIN_CENTER[1]) - BIN_SIZE[1] / 2
     return math.hypot(max(gx, 0.0), max(gy, 0.0)) > r + layout.MIN_GAP  # 0 inside the rectangle
 
 

@@ -24,6 +24,7 @@ import numpy as np
 import sapien
 import trimesh
 
+from obeyed_core.robot.cell import BIN_SIZE, BIN_WALL
 from obeyed_core.robot.geometry import ARM_LINK_NAMES, GRIPPER_LINK_NAMES
 from obeyed_core.robot.gripper import FINGER_STROKE
 from obeyed_core.robot.ur10e import Q_HOME
@@ -263,8 +264,8 @@ class SimWorld:
         floor_box = (np.array([0.4, 0.0, FLOOR_Z - 0.01]), np.array([4.0, 4.0, 0.01]))
         floor = self._static_box_entity("floor", [floor_box], [0.32, 0.32, 0.34, 1.0])
         bx, by = layout.BIN_CENTER
-        sx, sy, sz = layout.BIN_SIZE
-        w = layout.BIN_WALL
+        sx, sy, sz = BIN_SIZE
+        w = BIN_WALL
         bin_boxes = [
             (np.array([0.0, 0.0, w / 2]), np.array([sx / 2, sy / 2, w / 2])),  # floor
             (np.array([(sx - w) / 2, 0.0, sz / 2]), np.array([w / 2, sy / 2, sz / 2])),
@@ -534,8 +535,8 @@ class SimWorld:
         an object lying across the walls has neither."""
         c = self.object_center(name)
         bx, by = layout.BIN_CENTER
-        sx, sy, sz = layout.BIN_SIZE
-        w = layout.BIN_WALL
+        sx, sy, sz = BIN_SIZE
+        w = BIN_WALL
         if not (abs(c[0] - bx) <= sx / 2 - w and abs(c[1] - by) <= sy / 2 - w and c[2] > 0.0):
             return False
         return bool(c[2] <= sz + BIN_RIM_MARGIN or self.object_lowest_z(name) <= sz - BIN_RIM_MARGIN)

@@ -11,8 +11,9 @@ import pytest
 from obeyed_core.episode.meta import Outcome
 from obeyed_core.episode.runner import EpisodeRunner, wilson_interval
 from obeyed_core.policy.base import EpisodeContext, PolicyStatus
+from obeyed_core.policy.planner import SPEED_FRACTION
 from obeyed_core.robot.ur10e import MAX_VELOCITY, Q_HOME
-from obeyed_core.sim.expert import SPEED_FRACTION, ScriptedExpert
+from obeyed_core.sim.expert import ScriptedExpert
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.sim.world import SimWorld
 from obeyed_core.types import Observation

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from obeyed_core.robot.cell import BIN_SIZE
 from obeyed_core.robot.gripper import GRIPPER_STROKE, PAD_HEIGHT
 from obeyed_core.sim import layout
 from obeyed_core.sim.objects import (
@@ -192,7 +193,7 @@ def test_papers_are_saturated_and_off_the_bin(seed: int) -> None:
         v = _world_vertices(mesh, pose)
         heights.append(v[0, 2])
         bx, by = layout.BIN_CENTER
-        inside = (np.abs(v[:, 0] - bx) < layout.BIN_SIZE[0] / 2) & (np.abs(v[:, 1] - by) < layout.BIN_SIZE[1] / 2)
+        inside = (np.abs(v[:, 0] - bx) < BIN_SIZE[0] / 2) & (np.abs(v[:, 1] - by) < BIN_SIZE[1] / 2)
         assert not inside.any()
         centre = v.mean(axis=0)
         assert layout.WORKSPACE_X[0] - 0.1 < centre[0] < layout.WORKSPACE_X[1] + 0.1
@@ -210,7 +211,7 @@ def test_backdrop_stands_behind_the_workspace_facing_the_base_camera() -> None:
     # Every workspace / bin point lies on the camera's side of the backdrop plane.
     corners = [(x, y, 0.3) for x in layout.WORKSPACE_X for y in layout.WORKSPACE_Y]
     bx, by = layout.BIN_CENTER
-    corners += [(bx + sx * layout.BIN_SIZE[0] / 2, by + sy * layout.BIN_SIZE[1] / 2, 0.1) for sx in (-1, 1) for sy in (-1, 1)]
+    corners += [(bx + sx * BIN_SIZE[0] / 2, by + sy * BIN_SIZE[1] / 2, 0.1) for sx in (-1, 1) for sy in (-1, 1)]
     assert all(normal @ (np.array(c) - centre) > 0.05 for c in corners)
     # It fills the top of the base image: the image's top corners' rays hit it before anything else.
     K, T = base_camera_look_at()

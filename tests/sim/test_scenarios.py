@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from obeyed_core.robot.cell import BIN_SIZE
 from obeyed_core.sim import layout, scenarios
 from obeyed_core.sim.camera_model import intrinsics_from_fovy, look_at_opencv, project_points
 from obeyed_core.sim.objects import BACKGROUNDS, SEEN_NAMES, UNSEEN_NAMES, footprint_radius, get_object
@@ -52,8 +53,8 @@ def _check_layout(s: Scenario) -> None:
         assert -math.pi <= p.yaw <= math.pi
         r = footprint_radius(get_object(p.name))
         bx, by = layout.BIN_CENTER
-        nearest = np.clip([p.x, p.y], [bx - layout.BIN_SIZE[0] / 2, by - layout.BIN_SIZE[1] / 2],
-                          [bx + layout.BIN_SIZE[0] / 2, by + layout.BIN_SIZE[1] / 2])  # fmt: skip
+        nearest = np.clip([p.x, p.y], [bx - BIN_SIZE[0] / 2, by - BIN_SIZE[1] / 2],
+                          [bx + BIN_SIZE[0] / 2, by + BIN_SIZE[1] / 2])  # fmt: skip
         assert np.hypot(p.x - nearest[0], p.y - nearest[1]) > r + layout.MIN_GAP
     for a, b in itertools.combinations(s.placements, 2):
         ra, rb = footprint_radius(get_object(a.name)), footprint_radius(get_object(b.name))

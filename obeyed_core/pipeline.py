@@ -16,7 +16,7 @@ import numpy as np
 
 from obeyed_core.geometry.colorize import grounded_image
 from obeyed_core.geometry.depth import DepthBackend, SensorDepth, make_depth
-from obeyed_core.geometry.resize import resize_with_pad
+from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.grounding.geometric import GeometricMatchConfig, match_geometric
 from obeyed_core.grounding.spatial import resolve_spatial, spatial_word
 from obeyed_core.marks import draw_marks, masked_crop
@@ -42,7 +42,6 @@ Mode = Literal["full", "single-stage", "rgb-only", "single-stage-rgb", "none"]
 MODES: tuple[str, ...] = ("full", "single-stage", "rgb-only", "single-stage-rgb", "none")
 Crossview = Literal["vlm", "geometric"]
 Language = Literal["vlm", "rules"]
-POLICY_SIZE = 224  # openpi's input resolution (REFERENCE §5)
 
 
 @dataclass(frozen=True)
@@ -335,7 +334,7 @@ class PerceptionGrounder:
             image = grounded_image(frame.rgb, d, keep, metric=metric, range_m=self.config.depth_range_m)
         timings.add("colorize_mask", (time.perf_counter() - t) * 1e3)
         t = time.perf_counter()
-        small = resize_with_pad(image, POLICY_SIZE, POLICY_SIZE)
+        small = resize_with_pad(image, *POLICY_IMAGE_SIZE)
         timings.add("policy_resize", (time.perf_counter() - t) * 1e3)
         return GroundedView(image=image, policy_image=small, mask=task_mask, keep_mask=keep,
                             proposals=props, selection=sel, depth=d)

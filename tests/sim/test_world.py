@@ -12,7 +12,8 @@ from obeyed_core.robot.ur10e import Q_HOME, fk_tcp, fk_wristcam
 from obeyed_core.sim.camera_model import base_camera_look_at, project_points
 from obeyed_core.sim.objects import ALL_OBJECTS, BIN_NAME
 from obeyed_core.sim.scenarios import sample_scenario
-from obeyed_core.sim.world import ID_BACKGROUND, SimWorld, object_id, stable_segmentation_ids
+from obeyed_core.sim.scene import ID_BACKGROUND, object_id, stable_segmentation_ids
+from obeyed_core.sim.world import SimWorld
 from obeyed_core.types import CameraFrame
 
 pytestmark = pytest.mark.sim

@@ -6,7 +6,7 @@ the cost of each redraw.
 
 The robot is the generated URDF. viser's own `viser.extras.ViserUrdf` needs `yourdfpy`, which viser only
 pulls in with its dev extra; when it is importable we use it, otherwise `UrdfMeshView` draws the same
-URDF's visual meshes and poses them with `ur10e.link_poses`, the library's joint-by-joint mirror of the
+URDF's visual meshes and poses them with `robot.geometry.link_poses`, the library's joint-by-joint mirror of the
 URDF chain. Both follow the same joint angles.
 """
 
@@ -23,9 +23,12 @@ import viser
 import viser.transforms as vtf
 
 from obeyed_core.geometry.camera import backproject
+from obeyed_core.robot.cell import BIN_SIZE, BIN_WALL
+from obeyed_core.robot.geometry import link_poses
+from obeyed_core.robot.gripper import FINGER_STROKE
+from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.sim import layout
 from obeyed_core.sim.objects import ALL_OBJECTS, background_meshes, object_mesh, split_by_color
-from obeyed_core.sim.ur10e import FINGER_STROKE, JOINT_NAMES, link_poses
 from obeyed_core.types import CameraFrame, GroundedObservation
 
 MAX_CLOUD_POINTS = 5_000  # per view: enough to read an object's shape; cheap to redraw in software WebGL
@@ -98,7 +101,7 @@ def parse_urdf_visuals(urdf_path: Path) -> list[UrdfVisual]:
 
 
 class UrdfMeshView:
-    """The generated URDF's visual meshes, one frame per link, posed by `ur10e.link_poses`."""
+    """The generated URDF's visual meshes, one frame per link, posed by `robot.geometry.link_poses`."""
 
     def __init__(self, server: viser.ViserServer, urdf_path: Path, root: str = "/robot") -> None:
         self._frames: dict[str, viser.FrameHandle] = {}
@@ -157,8 +160,8 @@ def _box(name: str, server: viser.ViserServer, lo: tuple[float, float, float], h
 def bin_boxes() -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
     """The grey bin as five boxes (floor + four walls) from `layout`, the numbers the world builds it from."""
     cx, cy = layout.BIN_CENTER
-    sx, sy, h = layout.BIN_SIZE
-    t = layout.BIN_WALL
+    sx, sy, h = BIN_SIZE
+    t = BIN_WALL
     x0, x1, y0, y1 = cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2
     return [((x0, y0, 0.0), (x1, y1, t)),
             ((x0, y0, 0.0), (x1, y0 + t, h)), ((x0, y1 - t, 0.0), (x1, y1, h)),

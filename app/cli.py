@@ -67,8 +67,8 @@ def cmd_serve_grounding(args: argparse.Namespace) -> int:
     common.check_port(args.host, args.port, "grounding service")
     access = _access(args)
     # Builds the backends now: a bad --segmenter / --vlm / --depth ends here in one line, before listening.
-    app = create_service(segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
-                         config=common.grounder_config(args), access=access)
+    spec = common.grounder_spec(args)
+    app = create_service(segmenter=spec.segmenter, vlm=spec.vlm, depth=spec.depth, config=spec.config, access=access)
     announce(access, args.host, args.port, "the grounding service", generated=_generated(args))
     print(f"grounding service listening on http://{args.host}:{args.port} (docs at /docs, VLM {args.vlm})",
           file=sys.stderr)

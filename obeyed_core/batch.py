@@ -25,13 +25,13 @@ import sys
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.pipeline import GrounderSpec, PerceptionGrounder
 from obeyed_core.record import EpisodeReader, EpisodeRecorder, list_episodes
 from obeyed_core.record.catalog import summarize_episode
 from obeyed_core.record.writer import part_path
@@ -42,22 +42,6 @@ RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"
 SOURCE_KEY = "grounded_from"
 #: Layers copied from the input; its old grounding (if any) is replaced, not copied.
 COPY_LAYERS: tuple[str, ...] = ("rgb", "depth", "seg", "calibration", "tf", "instruction", "action", "joint_states")
-
-
-@dataclass(frozen=True)
-class GroundingSpec:
-    """Backends by spec string (they must cross a process boundary) and the grounder configuration."""
-
-    segmenter: str = "sim"
-    vlm: str = "oracle"
-    depth: str = "sim"
-    config: GrounderConfig = field(default_factory=GrounderConfig)
-
-    def make(self) -> PerceptionGrounder:
-        return PerceptionGrounder(segmenter=self.segmenter, vlm=self.vlm, depth=self.depth, config=self.config)
-
-    def describe(self) -> dict[str, Any]:
-        return {"segmenter": self.segmenter, "vlm": self.vlm, "depth": self.depth, "config": asdict(self.config)}
 
 
 @dataclass
@@ -109,7 +93,7 @@ def ground_episode(
     output: str | Path,
     *,
     grounder: PerceptionGrounder | None = None,
-    spec: GroundingSpec | None = None,
+    spec: GrounderSpec | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> EpisodeResult:
     """Ground every frame of `source` into a new episode at `output` (an ".mcap" path that must not exist).
@@ -119,9 +103,9 @@ def ground_episode(
     source, output = Path(source), Path(output)
     if output.exists() or part_path(output).exists():
         raise FileExistsError(f"{output} (or its .part) exists; ground_episode never overwrites")
-    spec = spec or GroundingSpec()
+    spec = spec or GrounderSpec()
     own = grounder is None
-    g = spec.make() if grounder is None else grounder
+    g = spec.build() if grounder is None else grounder
     t0 = time.perf_counter()
     try:
         with EpisodeReader(source) as ep:
@@ -196,7 +180,7 @@ def is_done(source: Path, output: Path, source_frames: int) -> bool:
 
 # --- workers -------------------------------------------------------------------------------------------------
 _PROGRESS: Any = None  # this worker process's progress queue
-_GROUNDERS: dict[GroundingSpec, PerceptionGrounder] = {}
+_GROUNDERS: dict[GrounderSpec, PerceptionGrounder] = {}
 
 
 def _init_worker(progress: Any) -> None:
@@ -208,19 +192,19 @@ def _init_worker(progress: Any) -> None:
         cv2.setNumThreads(1)
 
 
-def _cached_grounder(spec: GroundingSpec) -> PerceptionGrounder:
+def _cached_grounder(spec: GrounderSpec) -> PerceptionGrounder:
     g = _GROUNDERS.get(spec)
     if g is None:
-        g = _GROUNDERS[spec] = spec.make()
+        g = _GROUNDERS[spec] = spec.build()
     return g
 
 
-def _process_task(source: str, output: str, spec: GroundingSpec) -> EpisodeResult:
+def _process_task(source: str, output: str, spec: GrounderSpec) -> EpisodeResult:
     report = _PROGRESS.put if _PROGRESS is not None else None
     return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec, on_frame=report)
 
 
-def _ray_task(source: str, output: str, spec: GroundingSpec, progress: Any) -> EpisodeResult:
+def _ray_task(source: str, output: str, spec: GrounderSpec, progress: Any) -> EpisodeResult:
     _init_worker(None)
     return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec,
                           on_frame=progress.put if progress is not None else None)
@@ -270,12 +254,12 @@ def _drain(q: Any, bar: tqdm) -> None:
         bar.update(n)
 
 
-def _run_inline(jobs: list[_Job], spec: GroundingSpec, bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
+def _run_inline(jobs: list[_Job], spec: GrounderSpec, bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     g: PerceptionGrounder | None = None
     try:
         for job in jobs:
             try:  # a grounder that cannot be built fails each episode, as it does in a worker process
-                g = g or spec.make()
+                g = g or spec.build()
                 yield job, ground_episode(job.source, job.output, grounder=g, spec=spec, on_frame=bar.update)
             except Exception as e:
                 yield job, f"{type(e).__name__}: {e}"
@@ -284,7 +268,7 @@ def _run_inline(jobs: list[_Job], spec: GroundingSpec, bar: tqdm) -> Iterable[tu
             g.close()
 
 
-def _run_processes(jobs: list[_Job], spec: GroundingSpec, workers: int,
+def _run_processes(jobs: list[_Job], spec: GrounderSpec, workers: int,
                    bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     ctx = multiprocessing.get_context("spawn")  # no fork: the parent may hold threads (depth pool, viser)
     progress = ctx.Queue()
@@ -311,7 +295,7 @@ def _import_ray() -> Any:
     return ray
 
 
-def _run_ray(jobs: list[_Job], spec: GroundingSpec, workers: int | None, address: str,
+def _run_ray(jobs: list[_Job], spec: GrounderSpec, workers: int | None, address: str,
              bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     ray = _import_ray()
     from ray.util.queue import Queue as RayQueue
@@ -346,10 +330,7 @@ def ground_episodes(
     episodes_dir: str | Path,
     out_dir: str | Path,
     *,
-    segmenter: str = "sim",
-    vlm: str = "oracle",
-    depth: str = "sim",
-    config: GrounderConfig | None = None,
+    spec: GrounderSpec | None = None,
     workers: int | None = None,
     ray_address: str | None = None,
     progress: bool = True,
@@ -359,8 +340,7 @@ def ground_episodes(
     Args:
         episodes_dir: folder of recorded episodes (*.mcap).
         out_dir: where the grounded episodes go (same file names); must not be `episodes_dir`.
-        segmenter, vlm, depth: backend specs as for PerceptionGrounder ("sim", "oracle", "openai:URL", ...).
-        config: GrounderConfig (mode, cross-view matcher, gate); the default config when None.
+        spec: how to ground (backend spec strings and the GrounderConfig); GrounderSpec() when None.
         workers: local processes (default: the CPU count, at most one per episode); 0 grounds in this
             process. With Ray, the CPUs of a local cluster (`ray_address="local"`).
         ray_address: distribute episodes as Ray tasks: "local" (start a cluster here), "auto" (join the one
@@ -382,7 +362,7 @@ def ground_episodes(
         raise ValueError(f"workers must be >= 0, got {workers}")
     if ray_address is not None:
         _import_ray()  # fail before touching any file
-    spec = GroundingSpec(segmenter, vlm, depth, config or GrounderConfig())
+    spec = spec or GrounderSpec()
     jobs, skipped, ignored = _plan(src, out)
 
     if not jobs:

@@ -1,16 +1,22 @@
 """PerceptionGrounder: the paper's perception-grounding module as one object (sections IV.A–B).
 
-start(instruction, obs) parses the instruction, grounds the base view (VLM over set-of-mark) and the wrist
-view (cross-view matching); step(obs) segments both views, tracks the selection and re-grounds only when
-the gate fires. The depth branch runs beside segmentation and grounding, as in the paper's faster variant.
+The grounder is long-lived: it holds the backends (segmenter, VLM, depth), built once, and the
+configuration. `grounder.begin(instruction)` opens a GroundingSession for one rollout, which holds the
+rollout's state (tracker, gate, last selection); `session.step(obs)` is the one per-frame call. Its first
+step parses the instruction, grounds the base view (VLM over set-of-mark) and the wrist view (cross-view
+matching); later steps segment both views, track the selection and re-ground only when the gate fires. The
+depth branch runs beside segmentation and grounding, as in the paper's faster variant.
+
+`GrounderSpec` is the same thing by value (backend spec strings + GrounderConfig): frozen and picklable, so
+it crosses process boundaries and keys caches; `spec.build()` makes the grounder.
 """
 
 from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 
@@ -23,8 +29,11 @@ from obeyed_core.marks import draw_marks, masked_crop
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.tracking import MaskTracker, RegroundGate, SelectionTracker
 from obeyed_core.types import (
+    CROSSVIEWS,
+    DEFAULT_CROSSVIEW,
     VIEWS,
     CameraFrame,
+    Crossview,
     GroundedObservation,
     GroundedView,
     Observation,
@@ -40,9 +49,36 @@ from obeyed_core.vlm.rules import RULE_PARSER_LABEL, parse_instruction_rules
 
 Mode = Literal["full", "single-stage", "rgb-only", "single-stage-rgb", "none"]
 MODES: tuple[str, ...] = ("full", "single-stage", "rgb-only", "single-stage-rgb", "none")
-Crossview = Literal["vlm", "geometric"]
 Language = Literal["vlm", "rules"]
 POLICY_SIZE = 224  # openpi's input resolution (REFERENCE §5)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """The mask tracker's knobs (see MaskTracker for what each means); its defaults, except the stride."""
+
+    iou_threshold: float = MaskTracker.iou_threshold
+    max_missing: int = MaskTracker.max_missing
+    max_occluded: int = MaskTracker.max_occluded
+    fragment_overlap: float = MaskTracker.fragment_overlap
+    occlusion_overlap: float = MaskTracker.occlusion_overlap
+    jump_radii: float = MaskTracker.jump_radii
+    jump_area_ratio: float = MaskTracker.jump_area_ratio
+    #: stride 4: IoU for association needs a sample of the pixels, not all of them (4x less work).
+    stride: int = 4
+
+    def build(self) -> MaskTracker:
+        return MaskTracker(**asdict(self))
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """The re-grounding gate: `confirm` consecutive cycles before a new or vanished track fires it."""
+
+    confirm: int = RegroundGate.confirm
+
+    def build(self) -> RegroundGate:
+        return RegroundGate(confirm=self.confirm)
 
 
 @dataclass(frozen=True)
@@ -50,21 +86,50 @@ class GrounderConfig:
     """How to ground. `mode` follows the paper's ablation rows; `gated=False` re-grounds every cycle."""
 
     mode: Mode = "full"
-    crossview: Crossview = "vlm"
+    crossview: Crossview = DEFAULT_CROSSVIEW
     language: Language = "vlm"
     gated: bool = True
     depth_range_m: tuple[float, float] = (0.0, 2.0)  # fixed metric colormap range, as the authors' code
     geometric: GeometricMatchConfig = field(default_factory=GeometricMatchConfig)
     parallel_depth: bool = True
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    gate: GateConfig = field(default_factory=GateConfig)
+
+    def check(self) -> None:
+        """A ValueError naming the accepted values for a mode or matcher this module does not know."""
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; expected one of {MODES}")
+        if self.crossview not in CROSSVIEWS:
+            raise ValueError(f"unknown cross-view matcher {self.crossview!r}; expected vlm or geometric")
+
+
+@dataclass(frozen=True)
+class GrounderSpec:
+    """A grounder by value: backend spec strings and the configuration, frozen and picklable.
+
+    It crosses process boundaries (batch workers, Ray tasks), keys per-worker grounder caches and is
+    written into outputs (`describe()`), so a run says exactly how it grounded.
+    """
+
+    segmenter: str = "sim"  # "sim" | "tabletop" | "yolo:PATH"
+    vlm: str = "oracle"  # "oracle" | "openai:URL#model" | "hf:PATH"
+    depth: str = "sim"  # "sim" | "sensor" | "depth-anything:PATH"
+    config: GrounderConfig = field(default_factory=GrounderConfig)
+
+    def build(self) -> PerceptionGrounder:
+        """The grounder, its backends built once (a bad spec raises here, before any frame)."""
+        return PerceptionGrounder(segmenter=self.segmenter, vlm=self.vlm, depth=self.depth, config=self.config)
+
+    def describe(self) -> dict[str, Any]:
+        return {"segmenter": self.segmenter, "vlm": self.vlm, "depth": self.depth, "config": asdict(self.config)}
 
 
 @dataclass
 class _ViewState:
     """Per-view tracking: track ids, the selection as track ids, and the gate over both."""
 
-    #: stride 4: IoU for association needs a sample of the pixels, not all of them (4x less work).
-    tracker: MaskTracker = field(default_factory=lambda: MaskTracker(stride=4))
-    gate: RegroundGate = field(default_factory=RegroundGate)
+    tracker: MaskTracker
+    gate: RegroundGate
     selected: SelectionTracker = field(default_factory=SelectionTracker)
     selection: Selection | None = None
 
@@ -93,10 +158,7 @@ class PerceptionGrounder:
 
     def __init__(self, *, segmenter: Segmenter | str = "sim", vlm: VlmClient | str = "oracle",
                  depth: DepthBackend | str = "sim", config: GrounderConfig = GrounderConfig()) -> None:
-        if config.mode not in MODES:
-            raise ValueError(f"unknown mode {config.mode!r}; expected one of {MODES}")
-        if config.crossview not in ("vlm", "geometric"):
-            raise ValueError(f"unknown cross-view matcher {config.crossview!r}; expected vlm or geometric")
+        config.check()
         self.segmenter = make_segmenter(segmenter) if isinstance(segmenter, str) else segmenter
         self.vlm = make_vlm(vlm) if isinstance(vlm, str) else vlm
         self.depth = make_depth(depth) if isinstance(depth, str) else depth
@@ -139,7 +201,8 @@ class PerceptionGrounder:
         self.rejected = False
         self.reason = ""
         self._started = bool(instruction)
-        self._views: dict[View, _ViewState] = {v: _ViewState() for v in VIEWS}
+        self._views: dict[View, _ViewState] = {v: _ViewState(self.config.tracker.build(), self.config.gate.build())
+                                             for v in VIEWS}
         self.gate_reason: dict[View, str] = {v: "" for v in VIEWS}
         self._asked: dict[View, bool] = {v: False for v in VIEWS}  # selection recomputed this cycle
 

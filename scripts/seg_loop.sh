@@ -76,7 +76,7 @@ ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at
     --episodes "$EPISODES_K4" --seed 7000 --size 320x240 --segmenter "$seg" --crossview geometric \
     --max-steps 60 2>>"$OUT/logs/ground-$tag.log" | tail -1 >"$OUT/ground-$tag.json" &
   [ -s "$OUT/demo-$tag.json" ] || "${PY[@]}" sim demo --scenario distractors --k 4 --episodes "$EPISODES_K4" \
-    --seed 7000 --size 320x240 --max-steps 120 --policy grounded-geometric --segmenter "$seg" \
+    --seed 7000 --size 320x240 --max-steps 120 --policy grounded-geometric --segmenter "$seg" --crossview geometric \
     2>>"$OUT/logs/demo-$tag.log" | tail -1 >"$OUT/demo-$tag.json" &
   wait
 }

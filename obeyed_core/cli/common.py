@@ -89,18 +89,45 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
 
 
-def add_grounder_args(p: argparse.ArgumentParser, *, crossview: str = "vlm") -> None:
+def add_crossview_arg(p: argparse.ArgumentParser) -> None:
+    """`--crossview`, defaulting to the library's DEFAULT_CROSSVIEW in every command that has it."""
+    from obeyed_core.types import CROSSVIEWS, DEFAULT_CROSSVIEW
+
+    p.add_argument("--crossview", default=DEFAULT_CROSSVIEW, choices=CROSSVIEWS,
+                   help=f"wrist-view matcher (default {DEFAULT_CROSSVIEW}: the paper's VLM prompt; geometric "
+                        "projects the base selection with depth, no VLM call)")
+
+
+def add_grounder_args(p: argparse.ArgumentParser, *, depth: bool = True) -> None:
+    """The flags of a GrounderSpec (read back by `grounder_spec`); one set of defaults for every command.
+
+    `depth=False` for commands whose depth always comes from the sim (`sim demo`)."""
     p.add_argument("--vlm", default="oracle", help="oracle (sim oracle) | openai:URL[#model] | hf:PATH")
     p.add_argument("--segmenter", default="sim", help="sim | tabletop | yolo:PATH")
-    p.add_argument("--depth", default="sim", help="sim | sensor | depth-anything:PATH")
+    if depth:
+        p.add_argument("--depth", default="sim", help="sim | sensor | depth-anything:PATH")
     p.add_argument("--mode", default="full", choices=MODES)
-    p.add_argument("--crossview", default=crossview, choices=["vlm", "geometric"])
+    add_crossview_arg(p)
     p.add_argument("--language", default="vlm", choices=["vlm", "rules"],
                    help="instruction parsing by the VLM or by the rule parser for the paper's templates")
 
 
 def grounder_config(args: argparse.Namespace):  # noqa: ANN201
+    """The GrounderConfig of `add_grounder_args`' flags (`--ungated` where a command has it)."""
     from obeyed_core.pipeline import GrounderConfig
 
     return GrounderConfig(mode=args.mode, crossview=args.crossview, language=args.language,
                           gated=not getattr(args, "ungated", False))
+
+
+def grounder_spec(args: argparse.Namespace):  # noqa: ANN201
+    """The GrounderSpec of `add_grounder_args`' flags; a mode or matcher it cannot use is a CliError."""
+    from obeyed_core.pipeline import GrounderSpec
+
+    spec = GrounderSpec(segmenter=args.segmenter, vlm=args.vlm, depth=getattr(args, "depth", "sim"),
+                        config=grounder_config(args))
+    try:
+        spec.config.check()
+    except ValueError as e:
+        raise CliError(str(e)) from None
+    return spec

@@ -12,15 +12,13 @@ from obeyed_core.cli.registry import Commands
 
 def cmd_ground(args: argparse.Namespace) -> int:
     from obeyed_core.io import write_grounding
-    from obeyed_core.pipeline import PerceptionGrounder
     from obeyed_core.sim.scene_io import load_render
 
     obs, scene = load_render(Path(args.scene))
     instruction = args.instruction or scene.get("instruction") or ""
     if not instruction:
         raise common.CliError("no --instruction given and the scene folder has none")
-    grounder = PerceptionGrounder(segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
-                                  config=common.grounder_config(args))
+    grounder = common.grounder_spec(args).build()
     try:
         obs.instruction = instruction
         g = grounder.start(instruction, obs)
@@ -51,8 +49,8 @@ def cmd_eval_grounding(args: argparse.Namespace) -> int:
                    f"wrist_iou_median={med:.3f} over {len(ep.wrist_ious)} frames vlm_calls={ep.vlm_calls}",
                    file=sys.stderr)
 
-    report = evaluate(world, scenarios, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
-                      config=common.grounder_config(args), max_steps=args.max_steps, progress=progress)
+    report = evaluate(world, scenarios, spec=common.grounder_spec(args), max_steps=args.max_steps,
+                      progress=progress)
     bar.close()
     summary = report.summary()
     summary["vlm"] = "sim oracle" if args.vlm == "oracle" else args.vlm
@@ -74,9 +72,8 @@ def cmd_bench_grounding(args: argparse.Namespace) -> int:
 def cmd_ground_episodes(args: argparse.Namespace) -> int:
     from obeyed_core.batch import ground_episodes
 
-    r = ground_episodes(args.episodes, args.out, segmenter=args.segmenter, vlm=args.vlm, depth=args.depth,
-                        config=common.grounder_config(args), workers=args.workers, ray_address=args.ray,
-                        progress=not args.no_progress)
+    r = ground_episodes(args.episodes, args.out, spec=common.grounder_spec(args), workers=args.workers,
+                        ray_address=args.ray, progress=not args.no_progress)
     common.json_line({"episodes": r.episodes, "frames": r.frames, "seconds": r.seconds,
                       "frames_per_s": r.frames_per_s, "skipped": len(r.skipped), "failed": len(r.failed),
                       "backend": r.backend, "workers": r.workers})
@@ -94,7 +91,7 @@ def register(commands: Commands) -> None:
                      help="ground every frame of recorded episodes (resumable, parallel)")
     p.add_argument("--episodes", required=True)
     p.add_argument("--out", required=True)
-    common.add_grounder_args(p, crossview="geometric")
+    common.add_grounder_args(p)
     p.add_argument("--ungated", action="store_true", help="call the VLM every frame")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count; 0 = this process)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
@@ -113,4 +110,4 @@ def register(commands: Commands) -> None:
     p.add_argument("--cycles", type=common.positive_int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", default="720x540")
-    p.add_argument("--crossview", default="geometric", choices=["vlm", "geometric"])
+    common.add_crossview_arg(p)

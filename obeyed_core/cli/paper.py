@@ -79,8 +79,7 @@ def register(commands: Commands) -> None:
     p.add_argument("--size", default="360x270", help="camera resolution WxH (default 360x270)")
     p.add_argument("--shader", default="minimal", choices=["minimal", "default"])
     p.add_argument("--max-steps", type=int, default=300)
-    p.add_argument("--crossview", default="geometric", choices=["vlm", "geometric"],
-                   help="wrist-view matching for two-stage grounding (default geometric: projection by sim depth)")
+    common.add_crossview_arg(p)
     p.add_argument("--limit", type=int, default=None, help="run at most N episodes now (a quick smoke run); "
                                                            "the next run continues")
     par = p.add_mutually_exclusive_group()

@@ -25,7 +25,6 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from obeyed_core.episode.runner import EpisodeRunner, build_policy, wilson_interval
-    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
     from obeyed_core.record.episodes import EpisodeRecording
 
     if args.record and Path(args.record).exists() and not Path(args.record).is_dir():
@@ -35,12 +34,11 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise common.CliError(str(e)) from e
     world = common.world(args)
+    spec = common.grounder_spec(args)
     grounder = None
     if policy.needs_grounding or (args.record and not args.no_ground):
-        # Geometric cross-view: metric sim depth makes the wrist selection a projection, no VLM call. The
-        # expert reads ground truth; with --record a grounder watches so its files carry marks and views.
-        grounder = PerceptionGrounder(segmenter=args.segmenter, vlm=args.vlm, depth="sim",
-                                      config=GrounderConfig(crossview="geometric"))
+        # The expert reads ground truth; with --record a grounder watches so its files carry marks and views.
+        grounder = spec.build()
     successes = 0
     bar = tqdm(range(args.episodes), desc=f"{args.policy} {args.scenario} k={args.k}", file=sys.stderr,
                unit="ep")
@@ -92,8 +90,7 @@ def register(commands: Commands) -> None:
     common.add_scenario_args(p)
     p.add_argument("--episodes", type=common.positive_int, default=10)
     p.add_argument("--policy", default="expert", help="expert | grounded-geometric | openpi:HOST:PORT")
-    p.add_argument("--vlm", default="oracle")
-    p.add_argument("--segmenter", default="sim")
+    common.add_grounder_args(p, depth=False)
     p.add_argument("--max-steps", type=common.positive_int, default=300)
     p.add_argument("--record", default=None, help="folder to record each episode into as MCAP")
     p.add_argument("--no-ground", action="store_true",

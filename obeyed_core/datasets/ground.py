@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from obeyed_core.datasets.catalog import LeRobotDataset, McapDataset, open_dataset
 from obeyed_core.datasets.source import DATASET_OUTCOME, DatasetError, EpisodeSource
-from obeyed_core.pipeline import GrounderConfig
+from obeyed_core.pipeline import GrounderConfig, GrounderSpec
 from obeyed_core.record import EpisodeRecorder
 from obeyed_core.record.catalog import summarize_episode
 from obeyed_core.record.writer import part_path
@@ -176,7 +176,7 @@ def ground_dataset(
                     import_episode(src, target, calibrated=calibrated, instruction=instruction)
                 done += 1
             bar.update(1)
-    rep = ground_episodes(imp, grounded, segmenter=segmenter, vlm=vlm, depth=depth, config=cfg, workers=workers,
+    rep = ground_episodes(imp, grounded, spec=GrounderSpec(segmenter, vlm, depth, cfg), workers=workers,
                           ray_address=ray_address, progress=progress)
     if rep.failed or rep.ignored:
         why = "; ".join(f"{p.name}: {e}" for p, e in [*rep.failed, *rep.ignored])

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from obeyed_core.masks import mask_iou as iou
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.pipeline import GrounderSpec, PerceptionGrounder
 from obeyed_core.types import VIEWS, CameraFrame, GroundedObservation, GroundedView, Observation, View
 
 #: A target counts as visible in a view when it covers at least this fraction of the image.
@@ -139,10 +139,11 @@ def evaluate_episode(world, scenario, grounder: PerceptionGrounder, *, max_steps
     return ep
 
 
-def evaluate(world, scenarios, *, segmenter: str = "sim", vlm: str = "oracle", depth: str = "sim",  # noqa: ANN001
-             config: GrounderConfig | None = None, max_steps: int = 300,
+def evaluate(world, scenarios, *, spec: GrounderSpec | None = None, max_steps: int = 300,  # noqa: ANN001
              progress: Callable[[EpisodeGrounding], None] | None = None) -> GroundingReport:
-    grounder = PerceptionGrounder(segmenter=segmenter, vlm=vlm, depth=depth, config=config or GrounderConfig())
+    """One grounder (backends built once) watches every scenario's expert rollout; `spec` says how it grounds."""
+    spec = spec or GrounderSpec()
+    grounder = spec.build()
     out = []
     try:
         for sc in scenarios:
@@ -152,4 +153,4 @@ def evaluate(world, scenarios, *, segmenter: str = "sim", vlm: str = "oracle", d
                 progress(ep)
     finally:
         grounder.close()
-    return GroundingReport(out, segmenter=segmenter)
+    return GroundingReport(out, segmenter=spec.segmenter)

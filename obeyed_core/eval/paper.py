@@ -34,6 +34,8 @@ from obeyed_core import atomic
 from obeyed_core.eval.grounding import MIN_VISIBLE_FRACTION, gt_mask, iou, target_mask
 from obeyed_core.eval.protocols import Cell, build_cells, config_hash
 from obeyed_core.eval.runtime import VLM_STAGES
+from obeyed_core.pipeline import GrounderConfig, GrounderSpec
+from obeyed_core.types import DEFAULT_CROSSVIEW
 
 SCHEMA = "obeyed-paper-eval/1"
 RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"
@@ -63,7 +65,7 @@ class PaperConfig:
     size: tuple[int, int] = (360, 270)
     shader: str = "minimal"
     max_steps: int = 300
-    crossview: str = "geometric"
+    crossview: str = DEFAULT_CROSSVIEW
     limit: int | None = None
     workers: int = 0
     ray_address: str | None = None
@@ -175,17 +177,19 @@ def _make_policy(cell: Cell, crossview: str, cache: dict) -> tuple[Any, Any]:
     """The cell's policy and, when it acts on grounded views, its grounder (built once per worker and
     reused: model-backed segmenters load once)."""
     from obeyed_core.episode.runner import build_policy
-    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 
-    key = (cell.policy, cell.segmenter, cell.mode, cell.vlm, crossview)
+    spec = _grounder_spec(cell, crossview)
+    key = (cell.policy, spec)
     if key not in cache:
         policy = build_policy(cell.policy)
-        grounder = None
-        if policy.needs_grounding:
-            cfg = GrounderConfig(mode=cell.mode, crossview=crossview)  # type: ignore[arg-type]
-            grounder = PerceptionGrounder(segmenter=cell.segmenter, vlm=cell.vlm, depth="sim", config=cfg)
-        cache[key] = (policy, grounder)
+        cache[key] = (policy, spec.build() if policy.needs_grounding else None)
     return cache[key]
+
+
+def _grounder_spec(cell: Cell, crossview: str) -> GrounderSpec:
+    """How a cell grounds: its segmenter, VLM and ablation mode over sim depth (a cache key, too)."""
+    return GrounderSpec(segmenter=cell.segmenter, vlm=cell.vlm, depth="sim",
+                        config=GrounderConfig(mode=cell.mode, crossview=crossview))  # type: ignore[arg-type]
 
 
 def _recording(path: Path, scenario: Any, cell: Cell, *, policy: str, max_steps: int) -> Any:
@@ -199,7 +203,7 @@ def _recording(path: Path, scenario: Any, cell: Cell, *, policy: str, max_steps:
 
 
 def run_cell_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: int, recording: Path,
-                     crossview: str = "geometric", cache: dict | None = None) -> dict[str, Any]:
+                     crossview: str = DEFAULT_CROSSVIEW, cache: dict | None = None) -> dict[str, Any]:
     """Run one policy episode of `cell`, recorded to `recording`; its outcome, failure frame and runtime."""
     from obeyed_core.episode.runner import EpisodeRunner
 
@@ -232,18 +236,17 @@ def run_cell_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: int, r
 
 
 def run_grounding_episode(world: Any, scenario: Any, cell: Cell, *, max_steps: int, recording: Path,
-                          crossview: str = "geometric", cache: dict | None = None) -> dict[str, Any]:
+                          crossview: str = DEFAULT_CROSSVIEW, cache: dict | None = None) -> dict[str, Any]:
     """The scripted expert acts while a grounder in `cell.mode` watches (grounding isolated from the policy).
 
     Success: the base view selected the target (IoU >= 0.5 with ground truth) or, with no target, rejected.
     """
     from obeyed_core.eval.grounding import evaluate_episode
-    from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+
     cache = {} if cache is None else cache
-    key = ("grounder", cell.segmenter, cell.mode, cell.vlm, crossview)
+    key = ("grounder", _grounder_spec(cell, crossview))
     if key not in cache:
-        cache[key] = PerceptionGrounder(segmenter=cell.segmenter, vlm=cell.vlm, depth="sim",
-                                        config=GrounderConfig(mode=cell.mode, crossview=crossview))  # type: ignore[arg-type]
+        cache[key] = key[1].build()
     rec = _recording(recording, scenario, cell, policy="expert", max_steps=max_steps)
     watch = _Watch()
     step = [0]

@@ -12,8 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.types import Observation
+from obeyed_core.pipeline import GrounderConfig, GrounderSpec, PerceptionGrounder
+from obeyed_core.types import DEFAULT_CROSSVIEW, Observation
 
 #: Stages that are VLM time (prompt drawing + the call) and so stay out of the cycle total.
 VLM_STAGES = ("parse", "ground")
@@ -51,7 +51,7 @@ def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruc
 
 
 def count_calls(frames: list[Observation], instruction: str, config: GrounderConfig) -> int:
-    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim", config=config)
+    grounder = GrounderSpec(config=config).build()
     try:
         g = grounder.start(instruction, frames[0])
         for obs in frames[1:]:
@@ -62,7 +62,7 @@ def count_calls(frames: list[Observation], instruction: str, config: GrounderCon
 
 
 def bench_grounding(*, cycles: int = 100, seed: int = 0, size: tuple[int, int] = (720, 540),
-                    crossview: str = "geometric") -> dict:
+                    crossview: str = DEFAULT_CROSSVIEW) -> dict:
     from obeyed_core.sim.scenarios import sample_scenario
     from obeyed_core.sim.world import SimWorld, WorldConfig
 
@@ -70,7 +70,7 @@ def bench_grounding(*, cycles: int = 100, seed: int = 0, size: tuple[int, int] =
     scenario = sample_scenario("distractors", k=7, seed=seed)
     frames = capture_rollout(world, scenario, cycles)
     cfg = GrounderConfig(crossview=crossview)  # type: ignore[arg-type]
-    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim", config=cfg)
+    grounder = GrounderSpec(config=cfg).build()
     try:
         time_cycles(grounder, frames[:5], scenario.instruction)  # warm-up: first-call allocations
         timed = time_cycles(grounder, frames, scenario.instruction)

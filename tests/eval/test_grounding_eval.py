@@ -9,7 +9,7 @@ import pytest
 
 from obeyed_core import cli
 from obeyed_core.eval.grounding import evaluate
-from obeyed_core.pipeline import GrounderConfig
+from obeyed_core.pipeline import GrounderConfig, GrounderSpec
 from obeyed_core.sim.scenarios import sample_scenario
 
 pytestmark = pytest.mark.sim
@@ -20,8 +20,8 @@ SEED = 5511  # the scene where every tabletop episode was rejected ("sim oracle 
 @pytest.mark.parametrize("crossview", ["geometric", "vlm"])
 def test_tabletop_proposals_ground_the_target(sim_world, crossview: str) -> None:  # noqa: ANN001
     sc = sample_scenario("distractors", k=4, seed=SEED)
-    report = evaluate(sim_world, [sc], segmenter="tabletop", config=GrounderConfig(crossview=crossview),
-                      max_steps=8)
+    report = evaluate(sim_world, [sc], spec=GrounderSpec(segmenter="tabletop",
+                                                         config=GrounderConfig(crossview=crossview)), max_steps=8)
     ep = report.episodes[0]
     assert not ep.rejected, "the sim oracle rejected tabletop proposals"
     assert ep.base_correct and ep.base_iou >= 0.5
@@ -31,7 +31,7 @@ def test_tabletop_proposals_ground_the_target(sim_world, crossview: str) -> None
 
 def test_sim_segmenter_still_grounds_exactly(sim_world) -> None:  # noqa: ANN001
     sc = sample_scenario("distractors", k=4, seed=SEED)
-    report = evaluate(sim_world, [sc], segmenter="sim", config=GrounderConfig(crossview="vlm"), max_steps=8)
+    report = evaluate(sim_world, [sc], spec=GrounderSpec(config=GrounderConfig(crossview="vlm")), max_steps=8)
     ep = report.episodes[0]
     assert ep.base_correct and ep.base_iou == pytest.approx(1.0, abs=1e-6)
     # Every wrist frame exact. Before the tracker and gate fixes, frames 2 and 4 were 0.0 here (the gated VLM

@@ -24,7 +24,6 @@ import re
 import struct
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -37,7 +36,7 @@ from app.errors import install_error_handlers
 from app.security import Access, install
 from app.upload_limits import UploadLimits
 from obeyed_core.geometry.depth import DepthBackend, make_depth
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.pipeline import GrounderConfig, GroundingSession, PerceptionGrounder
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.types import CameraFrame, GroundedObservation, Observation, SegInfo
 from obeyed_core.vlm import VlmClient, make_vlm
@@ -280,26 +279,24 @@ def parse_matrix(text: str, shape: tuple[int, ...], field: str) -> np.ndarray:
 
 
 class _Sessions:
-    """A small LRU of per-rollout grounders keyed by session id; they all share the service's backends."""
+    """A small LRU of per-rollout grounding sessions keyed by session id, all over the service's one grounder."""
 
-    def __init__(self, factory: Callable[[], PerceptionGrounder]) -> None:
-        self._factory = factory
-        self._items: OrderedDict[str, PerceptionGrounder] = OrderedDict()
+    def __init__(self, grounder: PerceptionGrounder) -> None:
+        self.grounder = grounder
+        self._items: OrderedDict[str, GroundingSession] = OrderedDict()
         #: One grounding at a time: the backends (a loaded model, a CUDA context) are shared.
         self.lock = threading.Lock()
 
-    def get(self, sid: str, *, create: bool) -> PerceptionGrounder:
-        if sid in self._items:
-            self._items.move_to_end(sid)
-            return self._items[sid]
-        if not create:
+    def get(self, sid: str, *, reset: bool, instruction: str) -> GroundingSession:
+        """The session `sid`; `reset` begins it afresh (parse + ground on its first step)."""
+        if reset:
+            self._items[sid] = self.grounder.begin(instruction)
+            while len(self._items) > MAX_SESSIONS:
+                self._items.popitem(last=False)
+        elif sid not in self._items:
             raise HTTPException(409, f"session {sid!r} has not been started: send reset=true first")
-        g = self._factory()
-        self._items[sid] = g
-        while len(self._items) > MAX_SESSIONS:
-            _, old = self._items.popitem(last=False)
-            old.close()
-        return g
+        self._items.move_to_end(sid)
+        return self._items[sid]
 
 
 def _view_result(g: GroundedObservation, view: str) -> ViewResult:
@@ -320,17 +317,18 @@ def create_service(*, segmenter: Segmenter | str = "tabletop", vlm: VlmClient | 
                    depth: DepthBackend | str = "sensor", config: GrounderConfig | None = None,
                    access: Access | None = None) -> FastAPI:
     """The FastAPI app. Builds the backends now (a bad spec raises ValueError / FileNotFoundError here);
-    one grounder per session, all sharing them. `access`: token and Host rules (default: loopback only)."""
+    one grounder for the service, one grounding session per client session over it. `access`: token and
+    Host rules (default: loopback only)."""
     cfg = config or GrounderConfig()
     seg_b = make_segmenter(segmenter) if isinstance(segmenter, str) else segmenter
     vlm_b = make_vlm(vlm) if isinstance(vlm, str) else vlm
     depth_b = make_depth(depth) if isinstance(depth, str) else depth
-    PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg).close()  # checks mode, crossview
+    grounder = PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg)  # checks mode, crossview
     app = FastAPI(title="OBEYED grounding service",
                   description="Perception grounding (OBEYED-VLA): set-of-mark VLM selection, cross-view "
                               "matching and masked colorized depth for a VLA policy.")
     install_error_handlers(app)  # a NaN in a body is a 422 that serialises, not a 500
-    sessions = _Sessions(lambda: PerceptionGrounder(segmenter=seg_b, vlm=vlm_b, depth=depth_b, config=cfg))
+    sessions = _Sessions(grounder)
     app.state.sessions = sessions
     health = HealthResponse(ok=True, ready=True, segmenter=_label(seg_b, segmenter),
                             vlm=vlm_b.label, depth=_label(depth_b, depth), mode=cfg.mode, crossview=cfg.crossview)
@@ -366,9 +364,9 @@ def _ground_blocking(sessions: _Sessions, raw: dict[str, bytes | None], texts: d
                      reset: bool) -> GroundingResponse:
     obs = _frames(raw, texts)
     with sessions.lock:
-        grounder = sessions.get(session, create=reset)
+        grounding = sessions.get(session, reset=reset, instruction=texts["instruction"])
         try:
-            g = grounder.start(texts["instruction"], obs) if reset else grounder.step(obs)
+            g = grounding.step(obs)
         except VlmError as e:
             raise HTTPException(502, f"the VLM failed: {e}") from e
         except ValueError as e:  # a backend that cannot use these frames (e.g. no depth)

@@ -148,6 +148,7 @@ class LiveSession:
         self.instruction = ""
         self.obs: Observation | None = None
         self.grounded: GroundedObservation | None = None
+        self.grounding: Any = None  # the GroundingSession the display steps (the runner's, during an episode)
         self.runner: EpisodeRunner | None = None
         self.recorder_kind = ""  # "policy" | "teleop" while an episode runs
         self.step = 0
@@ -353,6 +354,7 @@ class LiveSession:
         assert runner is not None
         res = runner.tick()
         self.obs, self.grounded = res.obs, res.grounded
+        self.grounding = runner.session
         self.status.update_from(self.grounded)
         if res.outcome is not None:
             self._episode_ended(res.outcome)
@@ -360,9 +362,9 @@ class LiveSession:
     def _observe(self) -> None:
         """Between episodes: watch the scene (the display's frames), grounding it when grounded."""
         self.obs = self.world.observe(self.instruction)
-        if self.grounded is not None:
+        if self.grounded is not None and self.grounding is not None:
             try:
-                self.grounded = self.grounder.step(self.obs)
+                self.grounded = self.grounding.step(self.obs)
             except Exception as e:
                 self._note_error(f"grounding failed: {type(e).__name__}: {e}")
                 self.grounded = None
@@ -378,7 +380,8 @@ class LiveSession:
             self.grounded = None
         else:
             try:
-                self.grounded = self.grounder.start(self.instruction, self.obs)
+                self.grounding = self.grounder.begin(self.instruction)
+                self.grounded = self.grounding.step(self.obs)
             except Exception as e:
                 self._note_error(f"grounding failed: {type(e).__name__}: {e}")
                 self.grounded = None

@@ -1,8 +1,8 @@
 """Batch grounding of recorded episodes (`obeyed ground-episodes`): the offline pass that turns demos into
 the grounded views a VLA is fine-tuned on, as the authors' batch script does for their demo videos.
 
-Each input episode is grounded frame by frame, in order (start() on frame 0, step() after, so tracking and
-the re-grounding gate behave as they do online), and written to a new MCAP episode of the same name in
+Each input episode is grounded frame by frame, in order, by one grounding session (so tracking and the
+re-grounding gate behave as they do online), and written to a new MCAP episode of the same name in
 `out_dir` through EpisodeRecorder: the grounded channels filled, everything else (cameras, depth, ground-truth
 segmentation, calibration, transforms, joint states, actions, outcome) carried over. Camera colour is
 decoded and re-encoded as JPEG by the recorder, the one lossy step; depth, segmentation and all numbers are
@@ -116,6 +116,7 @@ def ground_episode(
             meta[SOURCE_KEY] = source.name
             meta["grounding"] = {**spec.describe(), "vlm_label": g.vlm_label}
             go = None
+            session = None
             with EpisodeRecorder(output, meta) as rec:
                 final_ids = _final_seg_ids(ep)
                 for i in range(len(ep)):
@@ -125,13 +126,12 @@ def ground_episode(
                         if rv.seg is not None and rv.seg_ids is None:
                             rv.seg_ids = final_ids.get(view)
                     obs = fr.observation()
-                    if i == 0:
+                    if session is None:
                         instruction = fr.instruction or instruction
                         if not instruction:
                             raise ValueError(f"{source.name}: no instruction to ground")
-                        go = g.start(instruction, obs)
-                    else:
-                        go = g.step(obs)
+                        session = g.begin(instruction)
+                    go = session.step(obs)
                     rec.add_step(fr.stamp, obs, go, fr.action, T_world_tcp=fr.transforms.get("tcp"))
                     if on_frame is not None:
                         on_frame(1)

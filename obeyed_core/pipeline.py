@@ -149,11 +149,14 @@ class _ViewState:
 class PerceptionGrounder:
     """Segment → ground (VLM, gated) → cross-view → masked depth, for two views.
 
+    The long-lived part, shared by every rollout: the backends (built once, here) and the configuration.
+    Each rollout grounds through its own session, `begin(instruction)`.
+
     Args:
         segmenter: a Segmenter or its spec string ("sim", "tabletop", "yolo:PATH").
         vlm: a VlmClient or its spec ("oracle", "openai:URL#model", "hf:PATH").
         depth: a DepthBackend or its spec ("sim", "sensor", "depth-anything:PATH").
-        config: GrounderConfig (mode, cross-view matcher, gate).
+        config: GrounderConfig (mode, cross-view matcher, tracker, gate).
     """
 
     def __init__(self, *, segmenter: Segmenter | str = "sim", vlm: VlmClient | str = "oracle",
@@ -163,35 +166,33 @@ class PerceptionGrounder:
         self.vlm = make_vlm(vlm) if isinstance(vlm, str) else vlm
         self.depth = make_depth(depth) if isinstance(depth, str) else depth
         self.config = config
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="obeyed-depth")
-        self._reset_state("")
+        #: The depth estimator's thread (it runs beside segmentation); sessions share it like the backends.
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="obeyed-depth")
 
-    # --- public -------------------------------------------------------------------------------------
     @property
     def vlm_label(self) -> str:
         return self.vlm.label
 
-    def start(self, instruction: str, obs: Observation) -> GroundedObservation:
-        """Begin a rollout: parse the instruction and ground both views from scratch."""
-        self._reset_state(instruction)
-        timings = Timings()
-        t = time.perf_counter()
-        if self.config.mode != "none":
-            self._parse_instruction(instruction)
-        timings.add("parse", (time.perf_counter() - t) * 1e3)
-        return self._cycle(obs, timings, force=True)
-
-    def step(self, obs: Observation) -> GroundedObservation:
-        """One control cycle; calls the VLM only when the gate fires (or every cycle when ungated)."""
-        if not self._started:
-            raise RuntimeError("PerceptionGrounder.step() before start(instruction, observation)")
-        return self._cycle(obs, Timings(), force=not self.config.gated)
+    def begin(self, instruction: str) -> GroundingSession:
+        """A new rollout's session: its first step parses `instruction` and grounds both views."""
+        return GroundingSession(self, instruction)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False)
+        self.pool.shutdown(wait=False)
 
-    # --- state --------------------------------------------------------------------------------------
-    def _reset_state(self, instruction: str) -> None:
+
+class GroundingSession:
+    """One rollout's grounding state (tracks, gate, last selection, VLM calls) over a shared grounder.
+
+    `step(obs)` is the only per-frame call: the first parses the instruction and grounds both views from
+    scratch; later ones track the selection and re-ground when the gate fires (every cycle when ungated).
+    """
+
+    def __init__(self, grounder: PerceptionGrounder, instruction: str) -> None:
+        self.grounder = grounder
+        self.segmenter, self.vlm, self.depth = grounder.segmenter, grounder.vlm, grounder.depth
+        self.config = grounder.config
+        self._pool = grounder.pool
         self.instruction = instruction
         self.names: list[str] = []
         self.spatial: str | None = None
@@ -200,12 +201,29 @@ class PerceptionGrounder:
         self.raw: list[str] = []
         self.rejected = False
         self.reason = ""
-        self._started = bool(instruction)
+        self.steps = 0
+        self._parsed = False
         self._views: dict[View, _ViewState] = {v: _ViewState(self.config.tracker.build(), self.config.gate.build())
                                              for v in VIEWS}
         self.gate_reason: dict[View, str] = {v: "" for v in VIEWS}
         self._asked: dict[View, bool] = {v: False for v in VIEWS}  # selection recomputed this cycle
 
+    def step(self, obs: Observation) -> GroundedObservation:
+        """One control cycle; calls the VLM on the first, then only when the gate fires (or every cycle
+        when ungated)."""
+        timings = Timings()
+        first = self.steps == 0
+        if first and not self._parsed:  # once, even if the first cycle fails and is retried
+            t = time.perf_counter()
+            if self.config.mode != "none":
+                self._parse_instruction(self.instruction)
+            self._parsed = True
+            timings.add("parse", (time.perf_counter() - t) * 1e3)
+        out = self._cycle(obs, timings, force=first or not self.config.gated)
+        self.steps += 1
+        return out
+
+    # --- state --------------------------------------------------------------------------------------
     def _parse_instruction(self, instruction: str) -> None:
         rules = parse_instruction_rules(instruction)
         if self.config.language == "vlm":

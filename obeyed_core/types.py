@@ -176,7 +176,7 @@ class GroundedObservation:
     reason: str = ""
     regrounded: bool = False  # whether this cycle called the VLM
     gate_reason: str = ""  # why the gate fired this cycle ("" when it held)
-    vlm_calls: int = 0  # cumulative since start()
+    vlm_calls: int = 0  # cumulative over the grounding session
     vlm_label: str = ""  # backend as shown to users ("sim oracle", "openai:…")
     timings: Timings = field(default_factory=Timings)
     q: np.ndarray | None = None

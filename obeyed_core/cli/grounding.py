@@ -21,8 +21,9 @@ def cmd_ground(args: argparse.Namespace) -> int:
     grounder = common.grounder_spec(args).build()
     try:
         obs.instruction = instruction
-        g = grounder.start(instruction, obs)
-        out = write_grounding(Path(args.out), obs, g, raw=grounder.raw)
+        session = grounder.begin(instruction)
+        g = session.step(obs)
+        out = write_grounding(Path(args.out), obs, g, raw=session.raw)
     finally:
         grounder.close()
     print(f"wrote {out} ({g.vlm_label}): names={g.names} rejected={g.rejected} {g.reason}", file=sys.stderr)

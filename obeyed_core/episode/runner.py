@@ -1,7 +1,7 @@
 """The one episode loop: `EpisodeRunner.tick()` does one control period of one episode.
 
 An episode always starts from a fresh reset of its scenario. Each tick while acting: ground the current
-observation (when a grounding is attached: `start` on the first step, `step` after), ask the policy,
+observation (when a grounding is attached: one session per episode, stepped every tick), ask the policy,
 record the step, command the arm, advance one control period, observe. When the policy reports done, or
 the step limit is hit, the arm holds its last target for `settle_steps` periods so a dropped object comes
 to rest, then the world judges the scenario and the runner returns the typed `Outcome` (and finishes the
@@ -48,12 +48,16 @@ class EpisodeWorld(Protocol):
     def evaluate(self, scenario: Scenario, *, abstained: bool = False) -> Any: ...
 
 
-class Grounding(Protocol):
-    """The grounding module as the runner calls it (PerceptionGrounder)."""
-
-    def start(self, instruction: str, obs: Observation) -> GroundedObservation: ...
+class GroundingSteps(Protocol):
+    """One episode's grounding (pipeline.GroundingSession): its first step grounds from scratch."""
 
     def step(self, obs: Observation) -> GroundedObservation: ...
+
+
+class Grounding(Protocol):
+    """The grounding module as the runner calls it (PerceptionGrounder): one session per episode."""
+
+    def begin(self, instruction: str) -> GroundingSteps: ...
 
 
 class Recording(Protocol):
@@ -113,6 +117,8 @@ class EpisodeRunner:
         self.outcome: Outcome | None = None
         self.obs: Observation | None = None
         self.grounded: GroundedObservation | None = None
+        #: This episode's grounding session (None without a grounding); opened by start().
+        self.session: GroundingSteps | None = None
         self._action: np.ndarray | None = None
         self._settled = 0
         self._started = False
@@ -127,6 +133,7 @@ class EpisodeRunner:
         self.policy.reset(EpisodeContext(self.instruction, self.control_hz, task, privileged))
         self._action = np.concatenate([self.world.joint_positions, [0.0]])
         self.obs = self.world.observe(self.instruction)
+        self.session = self.grounding.begin(self.instruction) if self.grounding is not None else None
         self._started = True
         return self.obs
 
@@ -177,9 +184,8 @@ class EpisodeRunner:
     def _act(self) -> np.ndarray:
         assert self.obs is not None
         obs = self.obs
-        if self.grounding is not None:
-            first = self.grounded is None
-            self.grounded = self.grounding.start(self.instruction, obs) if first else self.grounding.step(obs)
+        if self.session is not None:
+            self.grounded = self.session.step(obs)
         action = np.asarray(self.policy.act(self.grounded, obs), np.float64).reshape(-1)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"policy {self.policy.name} returned an action of shape {action.shape}, "

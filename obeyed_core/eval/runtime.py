@@ -34,12 +34,13 @@ def capture_rollout(world, scenario, cycles: int) -> list[Observation]:  # noqa:
 
 def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruction: str) -> dict:
     """Median ms per stage and per cycle (VLM stages excluded) over `frames`; plus the VLM call count."""
-    g = grounder.start(instruction, frames[0])
+    session = grounder.begin(instruction)
+    g = session.step(frames[0])
     per_stage: dict[str, list[float]] = {}
     totals: list[float] = []
     for obs in frames[1:]:
         t = time.perf_counter()
-        g = grounder.step(obs)
+        g = session.step(obs)
         wall = (time.perf_counter() - t) * 1e3
         vlm_ms = sum(g.timings.ms.get(s, 0.0) for s in VLM_STAGES)
         totals.append(wall - vlm_ms)
@@ -53,9 +54,9 @@ def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruc
 def count_calls(frames: list[Observation], instruction: str, config: GrounderConfig) -> int:
     grounder = GrounderSpec(config=config).build()
     try:
-        g = grounder.start(instruction, frames[0])
-        for obs in frames[1:]:
-            g = grounder.step(obs)
+        session = grounder.begin(instruction)
+        for obs in frames:
+            g = session.step(obs)
         return g.vlm_calls
     finally:
         grounder.close()

@@ -43,7 +43,8 @@ def test_build_applies_tracker_and_gate_settings() -> None:
     g = spec.build()
     try:
         assert isinstance(g, PerceptionGrounder) and g.config is spec.config
-        for view in g._views.values():
+        session = g.begin("put the apple in the bin")
+        for view in session._views.values():
             assert view.tracker.max_missing == 3 and view.tracker.stride == 2
             assert view.gate.confirm == 5
     finally:

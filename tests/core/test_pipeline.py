@@ -21,7 +21,7 @@ def _observe(world, protocol: str, seed: int, **kw):  # noqa: ANN001, ANN202
 def _ground(obs, instruction: str, **cfg):  # noqa: ANN001, ANN202
     g = PerceptionGrounder(config=GrounderConfig(**cfg))
     try:
-        return g, g.start(instruction, obs)
+        return g, g.begin(instruction).step(obs)
     finally:
         g.close()
 
@@ -70,9 +70,10 @@ def test_gate_keeps_vlm_calls_flat_on_a_static_scene(sim_world) -> None:  # noqa
     sc, obs = _observe(sim_world, "distractors", seed=3, k=7)
     grounder = PerceptionGrounder(config=GrounderConfig(crossview="vlm"))
     try:
-        first = grounder.start(sc.instruction, obs)
+        session = grounder.begin(sc.instruction)
+        first = session.step(obs)
         for _ in range(6):
-            g = grounder.step(obs)
+            g = session.step(obs)
         assert g.vlm_calls == first.vlm_calls
         assert not g.regrounded
         assert g.base.selection.source == "tracked"
@@ -81,9 +82,10 @@ def test_gate_keeps_vlm_calls_flat_on_a_static_scene(sim_world) -> None:  # noqa
         grounder.close()
     ungated = PerceptionGrounder(config=GrounderConfig(crossview="vlm", gated=False))
     try:
-        u0 = ungated.start(sc.instruction, obs)
+        u_session = ungated.begin(sc.instruction)
+        u0 = u_session.step(obs)
         for _ in range(3):
-            u = ungated.step(obs)
+            u = u_session.step(obs)
         assert u.vlm_calls > u0.vlm_calls
     finally:
         ungated.close()
@@ -185,8 +187,8 @@ def _run(seg: _Scripted, cycles: int, crossview: str = "vlm") -> list:
     g = PerceptionGrounder(segmenter=seg, vlm="oracle", depth="sensor",
                            config=GrounderConfig(crossview=crossview, parallel_depth=False))
     try:
-        out = [g.start(OBS.instruction, OBS)]
-        out += [g.step(OBS) for _ in range(cycles - 1)]
+        session = g.begin(OBS.instruction)
+        out = [session.step(OBS) for _ in range(cycles)]
         return out
     finally:
         g.close()
@@ -243,3 +245,24 @@ def test_gate_state_per_view_and_visible_but_not_selected_from_ground_truth() ->
     finally:
         for f in (OBS.base, OBS.wrist):
             f.seg, f.seg_ids = None, None
+
+
+def test_sessions_over_one_grounder_keep_their_own_state() -> None:
+    """The grounder is shared; a session begun in the middle of another neither resets nor joins it."""
+    scene = [(TARGET_B, "object", "mustard bottle"), (BIN_B, "object", "grey bin")]
+    seg = _Scripted([scene], [scene])
+    g = PerceptionGrounder(segmenter=seg, vlm="oracle", depth="sensor", config=GrounderConfig(parallel_depth=False))
+    try:
+        a = g.begin(OBS.instruction)
+        a0, a1 = a.step(OBS), a.step(OBS)
+        b = g.begin(OBS.instruction)
+        b0 = b.step(OBS)
+        a2 = a.step(OBS)
+    finally:
+        g.close()
+        for f in (OBS.base, OBS.wrist):
+            f.seg, f.seg_ids = None, None
+    assert a0.regrounded and b0.regrounded and not a1.regrounded and not a2.regrounded
+    assert a0.vlm_calls > 0 and b0.vlm_calls == a0.vlm_calls == a1.vlm_calls == a2.vlm_calls
+    assert a2.base.selection.marks == a0.base.selection.marks == {"mustard bottle": [1], "grey bin": [2]}
+    assert a2.base.selection.source == "tracked" and a.steps == 3 and b.steps == 1

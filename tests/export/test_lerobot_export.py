@@ -50,11 +50,12 @@ def record(path: Path, steps: int, task: str, *, grounded: bool = True, finish: 
            final_without_action: bool = False, chunk_size: int = 2 * 1024 * 1024) -> None:
     target = "red can" if "can" in task else "blue box"
     grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim")
+    session = grounder.begin(task)
     rec = EpisodeRecorder(path, {"scenario": "synthetic", "seed": 0, "instruction": task}, chunk_size=chunk_size)
     for i in range(steps):
         obs = Observation(_frame(i, "base", target), _frame(i, "wrist", target), q=_q(i), instruction=task,
                           stamp=i / FPS)
-        g = (grounder.start(task, obs) if i == 0 else grounder.step(obs)) if grounded else None
+        g = session.step(obs) if grounded else None
         last = final_without_action and i == steps - 1
         rec.add_step(i / FPS, obs, g, None if last else _q(i) + 0.05)
     grounder.close()

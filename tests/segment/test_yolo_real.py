@@ -81,7 +81,7 @@ def test_train_predict_and_ground_with_a_real_model(export: Path, sim_world, tmp
     assert set(props.classes) <= {"robot_arm", "object"}
 
     grounder = PerceptionGrounder(segmenter=f"yolo:{best}", vlm="oracle", depth="sim")
-    g = grounder.start(scenario.instruction, obs)
+    g = grounder.begin(scenario.instruction).step(obs)
     assert grounder.segmenter.name == f"yolo:{best}"
     assert g.base.proposals.masks.shape[1:] == (obs.base.height, obs.base.width)
     grounder.close()

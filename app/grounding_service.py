@@ -36,6 +36,7 @@ from app.errors import install_error_handlers
 from app.security import Access, install
 from app.upload_limits import UploadLimits
 from obeyed_core.geometry.depth import DepthBackend, make_depth
+from obeyed_core.grounded_json import grounded_to_dict
 from obeyed_core.pipeline import GrounderConfig, GroundingSession, PerceptionGrounder
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.types import CameraFrame, GroundedObservation, Observation, SegInfo
@@ -74,6 +75,11 @@ class GroundingResponse(BaseModel):
     base: ViewResult
     wrist: ViewResult
     timings_ms: dict[str, float]
+    gate_reason: str = Field("", description="why the re-grounding gate fired this call, or empty")
+    gate_state: dict[str, str] = Field(default_factory=dict,
+                                       description="view -> regrounded | tracked | lost (a grounded object unseen)")
+    lost_names: dict[str, list[str]] = Field(default_factory=dict,
+                                             description="view -> task names whose grounded tracks are unseen")
 
 
 class HealthResponse(BaseModel):
@@ -299,10 +305,16 @@ class _Sessions:
         return self._items[sid]
 
 
-def _view_result(g: GroundedObservation, view: str) -> ViewResult:
-    gv = g.view(view)  # type: ignore[arg-type]
-    return ViewResult(selection=gv.selection.marks, confidence=gv.selection.confidence, source=gv.selection.source,
-                      marks=len(gv.proposals), grounded_png=_png_b64(gv.image), policy_png=_png_b64(gv.policy_image))
+def _response(session: str, g: GroundedObservation) -> GroundingResponse:
+    """The answer: the grounding result as the one serialiser writes it, plus each view's images as PNG."""
+    d = grounded_to_dict(g)
+    views = {v: ViewResult(selection=vd["marks"], confidence=vd["confidence"], source=vd["source"],
+                           marks=vd["proposals"], grounded_png=_png_b64(g.view(v).image),
+                           policy_png=_png_b64(g.view(v).policy_image)) for v, vd in d["views"].items()}
+    return GroundingResponse(session=session, names=d["names"], rejected=d["rejected"], reason=d["reason"],
+                             vlm=d["vlm_label"], regrounded=d["regrounded"], vlm_calls=d["vlm_calls"],
+                             base=views["base"], wrist=views["wrist"], timings_ms=d["timings_ms"],
+                             gate_reason=d["gate_reason"], gate_state=d["gate_state"], lost_names=d["lost_names"])
 
 
 def _label(backend: Any, spec: Any) -> str:
@@ -371,9 +383,7 @@ def _ground_blocking(sessions: _Sessions, raw: dict[str, bytes | None], texts: d
             raise HTTPException(502, f"the VLM failed: {e}") from e
         except ValueError as e:  # a backend that cannot use these frames (e.g. no depth)
             raise HTTPException(422, str(e)) from e
-    return GroundingResponse(session=session, names=g.names, rejected=g.rejected, reason=g.reason,
-                             vlm=g.vlm_label, regrounded=g.regrounded, vlm_calls=g.vlm_calls,
-                             base=_view_result(g, "base"), wrist=_view_result(g, "wrist"), timings_ms=g.timings.ms)
+    return _response(session, g)
 
 
 def _add_ground_route(app: FastAPI, sessions: _Sessions) -> None:

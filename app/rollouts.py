@@ -21,6 +21,7 @@ import viser.uplot as vuplot
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
 from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
+from obeyed_core.grounded_json import GroundingRecord
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
 from obeyed_core.sim.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
@@ -32,14 +33,13 @@ PLAYBACK_HZ = 10.0  # the recording's control rate
 SERIES_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#17becf")
 
 
-def recorded_layers(rv: RecordedView, grounding: dict[str, Any] | None, view: View) -> ViewLayers:
+def recorded_layers(rv: RecordedView, grounding: GroundingRecord | None, view: View) -> ViewLayers:
     """A recorded view as the inputs of `render_layer` (missing layers stay None)."""
     rgb = rv.rgb if rv.rgb is not None else np.zeros((270, 360, 3), np.uint8)
-    vg = (grounding or {}).get("views", {}).get(view, {})
-    selection = {str(k): [int(m) for m in v] for k, v in vg.get("marks", {}).items()}
+    sel = grounding.selection(view) if grounding is not None else None
     policy = resize_with_pad(rv.grounded, *POLICY_IMAGE_SIZE) if rv.grounded is not None else None
-    return ViewLayers(rgb=rgb, proposals=rv.proposals, selection=selection, grounded=rv.grounded, policy=policy,
-                      source=str(vg.get("source", "")))
+    return ViewLayers(rgb=rgb, proposals=rv.proposals, selection=dict(sel.marks) if sel else {},
+                      grounded=rv.grounded, policy=policy, source=sel.source if sel else "")
 
 
 def episode_markdown(path: Path, ep: EpisodeReader) -> str:
@@ -258,8 +258,8 @@ class RolloutBrowser:
         if fr is None:
             return
         layer = LABEL_TO_LAYER[self.layer.value]
-        g = fr.grounding or {}
-        rejected = str(g.get("reason", "")) if g.get("rejected") else ""
+        g = fr.grounding
+        rejected = g.reason if g is not None and g.rejected else ""
         for view in VIEWS:
             v = recorded_layers(fr.view(view), fr.grounding, view)
             self.images[view].image = render_layer(v, layer, caption=f"{view} #{fr.index} t={fr.stamp:.1f}s",

@@ -68,7 +68,7 @@ def _check_grounded(source: Path, output: Path) -> None:
             np.testing.assert_array_equal(a.q, b.q)
             np.testing.assert_array_equal(a.action, b.action)
             assert b.instruction == TASK and np.array_equal(b.transforms["tcp"], np.eye(4))
-            assert b.grounding is not None and b.grounding["names"] == ["red can", "grey bin"]
+            assert b.grounding is not None and b.grounding.names == ["red can", "grey bin"]
             for view in ("base", "wrist"):
                 va, vb = a.view(view), b.view(view)
                 np.testing.assert_array_equal(va.depth, vb.depth)

@@ -74,6 +74,6 @@ def test_demo_records_and_catalog_lists(shared_world, tmp_path: Path, capsys) ->
 
     reader = EpisodeReader(files[0])
     assert {"/base/grounded", "/wrist/grounded", "/base/marks", "/grounding"} <= set(reader.topics)
-    assert reader.frame(0).grounding["rejected"] is True  # absent: the watcher grounder rejected it
+    assert reader.frame(0).grounding.rejected is True  # absent: the watcher grounder rejected it
     assert cli.main(["episodes", "list", str(eps)]) == 0
     assert _last_json(capsys)["ok"] == 2

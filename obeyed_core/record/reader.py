@@ -30,6 +30,7 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Metadata, Schema
 
+from obeyed_core.grounded_json import GroundingRecord
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.writer import STEP_TOPIC, camera_frame_id
 from obeyed_core.types import VIEWS, CameraFrame, Observation, Proposals, SegInfo, View
@@ -90,7 +91,7 @@ class EpisodeFrame:
     q: np.ndarray | None = None  # 7: six joint angles + gripper
     action: np.ndarray | None = None
     instruction: str = ""
-    grounding: dict[str, Any] | None = None  # the obeyed.Grounding message
+    grounding: GroundingRecord | None = None  # the obeyed.Grounding message, decoded
     transforms: dict[str, np.ndarray] = field(default_factory=dict)  # child frame -> T_world_child
 
     def view(self, view: View) -> RecordedView:
@@ -489,8 +490,11 @@ class EpisodeReader:
             fr.action = np.asarray(a["target"], np.float64)
         if "instruction" in want and (ins := self.message("/instruction", lt)) is not None:
             fr.instruction = ins["text"]
-        if "grounding" in want:
-            fr.grounding = self.message("/grounding", lt)
+        if "grounding" in want and (g := self.message("/grounding", lt)) is not None:
+            try:
+                fr.grounding = GroundingRecord.from_dict(g)
+            except (ValueError, TypeError, AttributeError) as e:
+                raise CorruptEpisode(f"{self.path.name}: step {i}: unreadable /grounding message ({e})") from e
         return fr
 
     def _view(self, view: View, lt: int, want: set[str], transforms: dict[str, np.ndarray]) -> RecordedView:

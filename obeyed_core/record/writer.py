@@ -58,6 +58,7 @@ except ImportError:  # Windows: no advisory locks, a live recording lists as cra
     fcntl = None  # type: ignore[assignment]
 
 from obeyed_core.episode.meta import EpisodeMeta, Outcome
+from obeyed_core.grounded_json import grounded_to_dict
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import VIEWS, CameraFrame, GroundedObservation, Observation, SegInfo, View
 
@@ -379,22 +380,7 @@ class EpisodeRecorder:
 
     @staticmethod
     def _grounding(t_ns: int, g: GroundedObservation) -> dict[str, Any]:
-        views = {}
-        for v in VIEWS:
-            gv = g.view(v)
-            sel = gv.selection
-            views[v] = {
-                "marks": {k: [int(m) for m in ms] for k, ms in sel.marks.items()},
-                "selected": [int(m) for m in sel.all_marks()], "source": sel.source,
-                "confidence": {k: float(c) for k, c in sel.confidence.items()}, "raw": sel.raw,
-                "proposals": len(gv.proposals),
-            }  # fmt: skip
-        return {
-            "timestamp": fg.stamp(t_ns), "instruction": g.instruction, "names": list(g.names),
-            "rejected": bool(g.rejected), "reason": g.reason, "regrounded": bool(g.regrounded),
-            "vlm_calls": int(g.vlm_calls), "vlm_label": g.vlm_label,
-            "timings_ms": {k: float(ms) for k, ms in g.timings.ms.items()}, "views": views,
-        }  # fmt: skip
+        return {"timestamp": fg.stamp(t_ns), **grounded_to_dict(g)}
 
     def finish(self, outcome: Outcome | dict[str, Any]) -> Path:
         """Write the outcome (success, abstained, steps, reason, ...) and the summary; rename to `path`."""

@@ -71,6 +71,8 @@ def test_service_grounds_and_steps_a_session(scene) -> None:  # noqa: ANN001
     data["reset"] = "false"
     r2 = client.post("/ground", data=data, files=files)
     assert r2.status_code == 200 and r2.json()["vlm_calls"] == calls  # gated: a static scene needs no call
+    assert body["gate_state"] == {"base": "regrounded", "wrist": "regrounded"}
+    assert r2.json()["gate_state"]["base"] == "tracked" and r2.json()["gate_reason"] == ""
     assert "/ground" in client.get("/openapi.json").json()["paths"]
 
 

@@ -74,10 +74,10 @@ def test_frame_decodes_what_was_recorded(episode: Path) -> None:
             assert np.allclose(fr.transforms["tcp"], synth._pose(k, 0.2), atol=1e-9)
             if k % 2 == 0:
                 assert fr.grounding is not None
-                assert fr.grounding["names"] == ["coke can", "bin"]
-                assert fr.grounding["views"]["wrist"]["marks"] == {"coke can": [1], "bin": [2]}
-                assert fr.grounding["timings_ms"] == {"segment": 2.5, "vlm": 10.0}
-                assert fr.grounding["vlm_label"] == "sim oracle"
+                assert fr.grounding.names == ["coke can", "bin"]
+                assert fr.grounding.selection("wrist").marks == {"coke can": [1], "bin": [2]}
+                assert fr.grounding.timings_ms == {"segment": 2.5, "vlm": 10.0}
+                assert fr.grounding.vlm_label == "sim oracle"
             else:
                 assert fr.grounding is None
 

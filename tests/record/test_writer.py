@@ -317,7 +317,7 @@ def test_background_mode_writes_the_same_episode(tmp_path: Path) -> None:
             fa, fb = a.frame(i), b.frame(i)
             assert np.array_equal(fa.base.rgb, fb.base.rgb) and np.array_equal(fa.wrist.depth, fb.wrist.depth)
             assert np.array_equal(fa.base.proposals.masks, fb.base.proposals.masks)
-            assert np.allclose(fa.q, fb.q) and fa.grounding == {**fb.grounding, "timestamp": fa.grounding["timestamp"]}
+            assert np.allclose(fa.q, fb.q) and fa.grounding == fb.grounding
 
 
 def test_background_failure_is_raised_and_earlier_frames_kept(tmp_path: Path) -> None:

@@ -27,7 +27,8 @@ from obeyed_core.datasets.calibration import Calibration
 from obeyed_core.datasets.mapping import Mapping, Sidecar, guess_views, sidecar_path, validate_mapping
 from obeyed_core.datasets.source import DatasetError, EpisodeSource
 from obeyed_core.record import foxglove as fg
-from obeyed_core.record.reader import EpisodeFrame, EpisodeReader, RecordedView
+from obeyed_core.record.mcap_index import McapIndex
+from obeyed_core.record.reader import EpisodeFrame, RecordedView, metadata_values
 from obeyed_core.types import VIEWS, View
 
 FOXGLOVE_IMAGES = ("foxglove.CompressedImage", "foxglove.RawImage")
@@ -60,7 +61,7 @@ class McapRecording(EpisodeSource):
         path = Path(path)
         if not path.is_file():
             raise DatasetError(f"{path} does not exist (give an .mcap file)")
-        self._r = EpisodeReader(path)  # indexes any MCAP: topic -> log time -> where the message is
+        self._r = McapIndex(path)  # any MCAP, crashed ones too: topic -> log time -> where the message is
         try:
             self._decoders: dict[str, Any] = {}
             self.topics = self._r.topics
@@ -80,7 +81,8 @@ class McapRecording(EpisodeSource):
             joints = next((t for t, s in self.topics.items() if s == JOINT_STATE), None)
             state, names = self._joint_series(joints)
             t0 = int(self._timeline[0]) if len(self._timeline) else 0
-            meta = {"name": path.stem, "instruction": str(self._r.meta.get("instruction", "")),
+            episode = metadata_values(self._r.metadata.get("episode", {}))  # an OBEYED recording's, if any
+            meta = {"name": path.stem, "instruction": str(episode.get("instruction", "")),
                     "source": str(path), "format": "mcap", "topics": self.topics, "mapping": self.mapping.to_json()}
             super().__init__(path, meta, (self._timeline - t0) * 1e-9, state, None, names)
         except BaseException:
@@ -134,8 +136,9 @@ class McapRecording(EpisodeSource):
 
     # --- decoding ----------------------------------------------------------------------------------------
     def _decode(self, topic: str, log_time: int) -> Any:
-        loc = self._r._index[topic][log_time]  # the reader's index; this module only reads through it
-        data = self._r._raw(loc)[4]
+        data = self._r.raw(topic, log_time)
+        if data is None:
+            raise DatasetError(f"{topic}: no message at log time {log_time}")
         schema = self.topics[topic]
         if schema.startswith("foxglove."):
             return json.loads(data)
@@ -143,8 +146,10 @@ class McapRecording(EpisodeSource):
         if dec is None:
             from mcap_ros2.decoder import DecoderFactory
 
-            ch = next(c for c in self._r.channels.values() if c.topic == topic)
-            dec = DecoderFactory().decoder_for(ch.message_encoding, self._r.schemas[ch.schema_id])
+            ch, sch = self._r.channel(topic), self._r.schema_of(topic)
+            if ch is None or sch is None:
+                raise DatasetError(f"{topic}: no channel or schema record in the recording")
+            dec = DecoderFactory().decoder_for(ch.message_encoding, sch)
             if dec is None:
                 raise DatasetError(f"{topic}: cannot decode {ch.message_encoding} messages of {schema} "
                                    "(JSON Foxglove or CDR ROS 2 channels can be read)")

@@ -25,7 +25,8 @@ from mcap.writer import Writer
 from obeyed_core.atomic import OutsideFolderError, contained
 from obeyed_core.episode.meta import EpisodeMeta
 from obeyed_core.record import foxglove as fg
-from obeyed_core.record.reader import MAGIC, CorruptEpisode, EpisodeReader, metadata_values
+from obeyed_core.record.mcap_index import MAGIC
+from obeyed_core.record.reader import CorruptEpisode, EpisodeReader, metadata_values
 from obeyed_core.record.writer import (
     DEFAULT_CHUNK_SIZE,
     GROUNDING_TOPICS,

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 
 from app.annotate import create_annotation_router
 from obeyed_core.record import EpisodeReader, list_episodes
-from obeyed_core.record.reader import MAGIC
+from obeyed_core.record.mcap_index import MAGIC
 
 _spec = importlib.util.spec_from_file_location("_record_synthetic", Path(__file__).with_name("test_writer.py"))
 assert _spec is not None and _spec.loader is not None

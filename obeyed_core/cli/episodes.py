@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from obeyed_core.cli import common
 from obeyed_core.cli.registry import Commands
+
+if TYPE_CHECKING:
+    from obeyed_core.record.catalog import EpisodeSummary
 
 
 def cmd_episodes_list(args: argparse.Namespace) -> int:
@@ -27,9 +31,20 @@ def cmd_episodes_list(args: argparse.Namespace) -> int:
                   str(e.seed if e.seed is not None else ""), str(e.policy or ""), str(e.frames),
                   f"{e.duration_s:.1f}", verdict, f"{e.size_mb:.1f}")
     common.stderr_console().print(t)
-    common.json_line({"dir": args.dir, "episodes": len(eps), "ok": sum(e.status == "ok" for e in eps),
-                      "crashed": sum(e.status == "crashed" for e in eps)})
+    common.json_line(catalog_counts(args.dir, eps))
     return 0
+
+
+def catalog_counts(folder: str, eps: list[EpisodeSummary]) -> dict[str, Any]:
+    """The JSON line of `episodes list`: a count for every status (they sum to `episodes`), and each
+    unreadable ("corrupt") file by name with the reason, so a damaged recording is never silently missing."""
+    from typing import get_args
+
+    from obeyed_core.record.catalog import Status
+
+    counts = {s: sum(e.status == s for e in eps) for s in get_args(Status)}
+    corrupt = [{"name": e.name, "error": e.error} for e in eps if e.status == "corrupt"]
+    return {"dir": folder, "episodes": len(eps), **counts, "corrupt_files": corrupt}
 
 
 def cmd_episodes_check(args: argparse.Namespace) -> int:

@@ -279,7 +279,7 @@ def _plan_episode(path: Path, keys: dict[str, tuple[View, str]]) -> _Plan | Skip
             if img is None or img.ndim != 3 or img.shape[2] != 3:
                 return SkippedEpisode(path, f"{key}: not an RGB image")
             shapes[key] = tuple(int(s) for s in img.shape)
-        grounding = str((first.grounding or {}).get("vlm_label", "")) if any(
+        grounding = (first.grounding.vlm_label if first.grounding is not None else "") if any(
             layer == "grounded" for _, layer in keys.values()) else ""
         stamps = ep.stamps[:n]
         period = float(np.median(np.diff(stamps))) if n > 1 else 0.0

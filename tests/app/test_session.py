@@ -96,7 +96,7 @@ def test_expert_episode_is_recorded_with_scenario_and_outcome(session: LiveSessi
         assert ep.meta["vlm"] == "sim oracle"
         assert ep.outcome["ended_by"] == "reset by operator" and ep.outcome["success"] is False
         g = ep.frame(0).grounding
-        assert g is not None and g["vlm_label"] == "sim oracle"
+        assert g is not None and g.vlm_label == "sim oracle"
 
 
 def test_bad_scenario_changes_nothing(session: LiveSession) -> None:

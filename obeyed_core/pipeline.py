@@ -14,7 +14,7 @@ it crosses process boundaries and keys caches; `spec.build()` makes the grounder
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -251,7 +251,7 @@ class GroundingSession:
     def _cycle(self, obs: Observation, timings: Timings, *, force: bool) -> GroundedObservation:
         cfg = self.config
         q = obs.q
-        depth_job = None
+        depth_job: Future[dict[View, tuple[np.ndarray, bool]]] | _Done | None = None
         if cfg.mode not in ("rgb-only", "single-stage-rgb", "none"):
             # An estimator runs beside segmentation and grounding (the paper's faster variant); depth that
             # comes with the frame has nothing to overlap, and a thread hand-off would only add latency.

@@ -136,12 +136,11 @@ def ground_episode(
                     if on_frame is not None:
                         on_frame(1)
                 seconds = time.perf_counter() - t0
+                calls, rejected, reason = (go.vlm_calls, bool(go.rejected), go.reason) if go else (0, False, "")
                 summary = {"frames": len(ep), "seconds": round(seconds, 3), "vlm_label": g.vlm_label,
-                           "vlm_calls": go.vlm_calls if go else 0, "rejected": bool(go and go.rejected),
-                           "reason": go.reason if go else ""}
+                           "vlm_calls": calls, "rejected": rejected, "reason": reason}
                 rec.finish({**ep.outcome, "grounding": summary})
-            return EpisodeResult(source, output, len(ep), seconds, summary["vlm_calls"], g.vlm_label,
-                                 summary["rejected"], summary["reason"])
+            return EpisodeResult(source, output, len(ep), seconds, calls, g.vlm_label, rejected, reason)
     except BaseException:
         # The recorder finishes a file on the way out of its block even on error: not a result to keep.
         output.unlink(missing_ok=True)

@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from obeyed_core.crossview import CROSSVIEWS, DEFAULT_CROSSVIEW, Crossview
 from obeyed_core.geometry.colorize import grounded_image
 from obeyed_core.geometry.depth import DepthBackend, SensorDepth, make_depth
 from obeyed_core.geometry.resize import resize_with_pad
@@ -29,11 +30,8 @@ from obeyed_core.marks import draw_marks, masked_crop
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.tracking import MaskTracker, RegroundGate, SelectionTracker
 from obeyed_core.types import (
-    CROSSVIEWS,
-    DEFAULT_CROSSVIEW,
     VIEWS,
     CameraFrame,
-    Crossview,
     GroundedObservation,
     GroundedView,
     Observation,

@@ -19,13 +19,6 @@ ProposalClass = Literal["robot_arm", "object"]
 #: (carried, but an object grounded in this view is not seen now: hidden, gone, or its track broke).
 GateState = Literal["regrounded", "tracked", "lost"]
 PROPOSAL_CLASSES: tuple[ProposalClass, ProposalClass] = ("robot_arm", "object")
-#: Wrist-view (cross-view) matchers: "vlm" (masked reference crops + the wrist set-of-mark in one prompt)
-#: and "geometric" (the base selection lifted with depth and projected into the wrist camera).
-Crossview = Literal["vlm", "geometric"]
-CROSSVIEWS: tuple[Crossview, Crossview] = ("vlm", "geometric")
-#: The matcher wherever none is asked for: the paper's. The studio alone uses "geometric" (app/studio.py
-#: says why). Here, not in the pipeline, so the command line's flags read it without importing the pipeline.
-DEFAULT_CROSSVIEW: Crossview = "vlm"
 #: Ground-truth segmentation kinds of the sim (issue 2).
 SegKind = Literal["robot_arm", "gripper", "object", "bin", "table", "background"]
 

@@ -91,7 +91,7 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 def add_crossview_arg(p: argparse.ArgumentParser) -> None:
     """`--crossview`, defaulting to the library's DEFAULT_CROSSVIEW in every command that has it."""
-    from obeyed_core.types import CROSSVIEWS, DEFAULT_CROSSVIEW
+    from obeyed_core.crossview import CROSSVIEWS, DEFAULT_CROSSVIEW
 
     p.add_argument("--crossview", default=DEFAULT_CROSSVIEW, choices=CROSSVIEWS,
                    help=f"wrist-view matcher (default {DEFAULT_CROSSVIEW}: the paper's VLM prompt; geometric "

@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 
 from obeyed_core import atomic
+from obeyed_core.crossview import DEFAULT_CROSSVIEW
 from obeyed_core.eval.grounding import MIN_VISIBLE_FRACTION, gt_mask, iou, target_mask
 from obeyed_core.eval.protocols import Cell, build_cells, config_hash
 from obeyed_core.eval.runtime import VLM_STAGES
 from obeyed_core.pipeline import GrounderConfig, GrounderSpec
-from obeyed_core.types import DEFAULT_CROSSVIEW
 
 SCHEMA = "obeyed-paper-eval/1"
 RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"

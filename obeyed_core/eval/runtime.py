@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from obeyed_core.crossview import DEFAULT_CROSSVIEW
 from obeyed_core.pipeline import GrounderConfig, GrounderSpec, PerceptionGrounder
-from obeyed_core.types import DEFAULT_CROSSVIEW, Observation
+from obeyed_core.types import Observation
 
 #: Stages that are VLM time (prompt drawing + the call) and so stay out of the cycle total.
 VLM_STAGES = ("parse", "ground")

@@ -8,8 +8,8 @@ import pickle
 import pytest
 
 from obeyed_core.cli import common
+from obeyed_core.crossview import DEFAULT_CROSSVIEW
 from obeyed_core.pipeline import (
-    DEFAULT_CROSSVIEW,
     GateConfig,
     GrounderConfig,
     GrounderSpec,

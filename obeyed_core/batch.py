@@ -1,8 +1,8 @@
 """Batch grounding of recorded episodes (`obeyed ground-episodes`): the offline pass that turns demos into
 the grounded views a VLA is fine-tuned on, as the authors' batch script does for their demo videos.
 
-Each input episode is grounded frame by frame, in order (start() on frame 0, step() after, so tracking and
-the re-grounding gate behave as they do online), and written to a new MCAP episode of the same name in
+Each input episode is grounded frame by frame, in order, by one grounding session (so tracking and the
+re-grounding gate behave as they do online), and written to a new MCAP episode of the same name in
 `out_dir` through EpisodeRecorder: the grounded channels filled, everything else (cameras, depth, ground-truth
 segmentation, calibration, transforms, joint states, actions, outcome) carried over. Camera colour is
 decoded and re-encoded as JPEG by the recorder, the one lossy step; depth, segmentation and all numbers are
@@ -25,13 +25,13 @@ import sys
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.pipeline import GrounderSpec, PerceptionGrounder
 from obeyed_core.record import EpisodeReader, EpisodeRecorder, list_episodes
 from obeyed_core.record.catalog import summarize_episode
 from obeyed_core.record.writer import part_path
@@ -42,22 +42,6 @@ RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"
 SOURCE_KEY = "grounded_from"
 #: Layers copied from the input; its old grounding (if any) is replaced, not copied.
 COPY_LAYERS: tuple[str, ...] = ("rgb", "depth", "seg", "calibration", "tf", "instruction", "action", "joint_states")
-
-
-@dataclass(frozen=True)
-class GroundingSpec:
-    """Backends by spec string (they must cross a process boundary) and the grounder configuration."""
-
-    segmenter: str = "sim"
-    vlm: str = "oracle"
-    depth: str = "sim"
-    config: GrounderConfig = field(default_factory=GrounderConfig)
-
-    def make(self) -> PerceptionGrounder:
-        return PerceptionGrounder(segmenter=self.segmenter, vlm=self.vlm, depth=self.depth, config=self.config)
-
-    def describe(self) -> dict[str, Any]:
-        return {"segmenter": self.segmenter, "vlm": self.vlm, "depth": self.depth, "config": asdict(self.config)}
 
 
 @dataclass
@@ -109,7 +93,7 @@ def ground_episode(
     output: str | Path,
     *,
     grounder: PerceptionGrounder | None = None,
-    spec: GroundingSpec | None = None,
+    spec: GrounderSpec | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> EpisodeResult:
     """Ground every frame of `source` into a new episode at `output` (an ".mcap" path that must not exist).
@@ -119,9 +103,9 @@ def ground_episode(
     source, output = Path(source), Path(output)
     if output.exists() or part_path(output).exists():
         raise FileExistsError(f"{output} (or its .part) exists; ground_episode never overwrites")
-    spec = spec or GroundingSpec()
+    spec = spec or GrounderSpec()
     own = grounder is None
-    g = spec.make() if grounder is None else grounder
+    g = spec.build() if grounder is None else grounder
     t0 = time.perf_counter()
     try:
         with EpisodeReader(source) as ep:
@@ -132,6 +116,7 @@ def ground_episode(
             meta[SOURCE_KEY] = source.name
             meta["grounding"] = {**spec.describe(), "vlm_label": g.vlm_label}
             go = None
+            session = None
             with EpisodeRecorder(output, meta) as rec:
                 final_ids = _final_seg_ids(ep)
                 for i in range(len(ep)):
@@ -141,23 +126,21 @@ def ground_episode(
                         if rv.seg is not None and rv.seg_ids is None:
                             rv.seg_ids = final_ids.get(view)
                     obs = fr.observation()
-                    if i == 0:
+                    if session is None:
                         instruction = fr.instruction or instruction
                         if not instruction:
                             raise ValueError(f"{source.name}: no instruction to ground")
-                        go = g.start(instruction, obs)
-                    else:
-                        go = g.step(obs)
+                        session = g.begin(instruction)
+                    go = session.step(obs)
                     rec.add_step(fr.stamp, obs, go, fr.action, T_world_tcp=fr.transforms.get("tcp"))
                     if on_frame is not None:
                         on_frame(1)
                 seconds = time.perf_counter() - t0
+                calls, rejected, reason = (go.vlm_calls, bool(go.rejected), go.reason) if go else (0, False, "")
                 summary = {"frames": len(ep), "seconds": round(seconds, 3), "vlm_label": g.vlm_label,
-                           "vlm_calls": go.vlm_calls if go else 0, "rejected": bool(go and go.rejected),
-                           "reason": go.reason if go else ""}
+                           "vlm_calls": calls, "rejected": rejected, "reason": reason}
                 rec.finish({**ep.outcome, "grounding": summary})
-            return EpisodeResult(source, output, len(ep), seconds, summary["vlm_calls"], g.vlm_label,
-                                 summary["rejected"], summary["reason"])
+            return EpisodeResult(source, output, len(ep), seconds, calls, g.vlm_label, rejected, reason)
     except BaseException:
         # The recorder finishes a file on the way out of its block even on error: not a result to keep.
         output.unlink(missing_ok=True)
@@ -196,7 +179,7 @@ def is_done(source: Path, output: Path, source_frames: int) -> bool:
 
 # --- workers -------------------------------------------------------------------------------------------------
 _PROGRESS: Any = None  # this worker process's progress queue
-_GROUNDERS: dict[GroundingSpec, PerceptionGrounder] = {}
+_GROUNDERS: dict[GrounderSpec, PerceptionGrounder] = {}
 
 
 def _init_worker(progress: Any) -> None:
@@ -208,19 +191,19 @@ def _init_worker(progress: Any) -> None:
         cv2.setNumThreads(1)
 
 
-def _cached_grounder(spec: GroundingSpec) -> PerceptionGrounder:
+def _cached_grounder(spec: GrounderSpec) -> PerceptionGrounder:
     g = _GROUNDERS.get(spec)
     if g is None:
-        g = _GROUNDERS[spec] = spec.make()
+        g = _GROUNDERS[spec] = spec.build()
     return g
 
 
-def _process_task(source: str, output: str, spec: GroundingSpec) -> EpisodeResult:
+def _process_task(source: str, output: str, spec: GrounderSpec) -> EpisodeResult:
     report = _PROGRESS.put if _PROGRESS is not None else None
     return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec, on_frame=report)
 
 
-def _ray_task(source: str, output: str, spec: GroundingSpec, progress: Any) -> EpisodeResult:
+def _ray_task(source: str, output: str, spec: GrounderSpec, progress: Any) -> EpisodeResult:
     _init_worker(None)
     return ground_episode(source, output, grounder=_cached_grounder(spec), spec=spec,
                           on_frame=progress.put if progress is not None else None)
@@ -270,12 +253,12 @@ def _drain(q: Any, bar: tqdm) -> None:
         bar.update(n)
 
 
-def _run_inline(jobs: list[_Job], spec: GroundingSpec, bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
+def _run_inline(jobs: list[_Job], spec: GrounderSpec, bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     g: PerceptionGrounder | None = None
     try:
         for job in jobs:
             try:  # a grounder that cannot be built fails each episode, as it does in a worker process
-                g = g or spec.make()
+                g = g or spec.build()
                 yield job, ground_episode(job.source, job.output, grounder=g, spec=spec, on_frame=bar.update)
             except Exception as e:
                 yield job, f"{type(e).__name__}: {e}"
@@ -284,7 +267,7 @@ def _run_inline(jobs: list[_Job], spec: GroundingSpec, bar: tqdm) -> Iterable[tu
             g.close()
 
 
-def _run_processes(jobs: list[_Job], spec: GroundingSpec, workers: int,
+def _run_processes(jobs: list[_Job], spec: GrounderSpec, workers: int,
                    bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     ctx = multiprocessing.get_context("spawn")  # no fork: the parent may hold threads (depth pool, viser)
     progress = ctx.Queue()
@@ -311,7 +294,7 @@ def _import_ray() -> Any:
     return ray
 
 
-def _run_ray(jobs: list[_Job], spec: GroundingSpec, workers: int | None, address: str,
+def _run_ray(jobs: list[_Job], spec: GrounderSpec, workers: int | None, address: str,
              bar: tqdm) -> Iterable[tuple[_Job, EpisodeResult | str]]:
     ray = _import_ray()
     from ray.util.queue import Queue as RayQueue
@@ -346,10 +329,7 @@ def ground_episodes(
     episodes_dir: str | Path,
     out_dir: str | Path,
     *,
-    segmenter: str = "sim",
-    vlm: str = "oracle",
-    depth: str = "sim",
-    config: GrounderConfig | None = None,
+    spec: GrounderSpec | None = None,
     workers: int | None = None,
     ray_address: str | None = None,
     progress: bool = True,
@@ -359,8 +339,7 @@ def ground_episodes(
     Args:
         episodes_dir: folder of recorded episodes (*.mcap).
         out_dir: where the grounded episodes go (same file names); must not be `episodes_dir`.
-        segmenter, vlm, depth: backend specs as for PerceptionGrounder ("sim", "oracle", "openai:URL", ...).
-        config: GrounderConfig (mode, cross-view matcher, gate); the default config when None.
+        spec: how to ground (backend spec strings and the GrounderConfig); GrounderSpec() when None.
         workers: local processes (default: the CPU count, at most one per episode); 0 grounds in this
             process. With Ray, the CPUs of a local cluster (`ray_address="local"`).
         ray_address: distribute episodes as Ray tasks: "local" (start a cluster here), "auto" (join the one
@@ -382,7 +361,7 @@ def ground_episodes(
         raise ValueError(f"workers must be >= 0, got {workers}")
     if ray_address is not None:
         _import_ray()  # fail before touching any file
-    spec = GroundingSpec(segmenter, vlm, depth, config or GrounderConfig())
+    spec = spec or GrounderSpec()
     jobs, skipped, ignored = _plan(src, out)
 
     if not jobs:

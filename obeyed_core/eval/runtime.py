@@ -12,7 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
+from obeyed_core.crossview import DEFAULT_CROSSVIEW
+from obeyed_core.pipeline import GrounderConfig, GrounderSpec, PerceptionGrounder
 from obeyed_core.types import Observation
 
 #: Stages that are VLM time (prompt drawing + the call) and so stay out of the cycle total.
@@ -34,12 +35,13 @@ def capture_rollout(world, scenario, cycles: int) -> list[Observation]:  # noqa:
 
 def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruction: str) -> dict:
     """Median ms per stage and per cycle (VLM stages excluded) over `frames`; plus the VLM call count."""
-    g = grounder.start(instruction, frames[0])
+    session = grounder.begin(instruction)
+    g = session.step(frames[0])
     per_stage: dict[str, list[float]] = {}
     totals: list[float] = []
     for obs in frames[1:]:
         t = time.perf_counter()
-        g = grounder.step(obs)
+        g = session.step(obs)
         wall = (time.perf_counter() - t) * 1e3
         vlm_ms = sum(g.timings.ms.get(s, 0.0) for s in VLM_STAGES)
         totals.append(wall - vlm_ms)
@@ -51,18 +53,18 @@ def time_cycles(grounder: PerceptionGrounder, frames: list[Observation], instruc
 
 
 def count_calls(frames: list[Observation], instruction: str, config: GrounderConfig) -> int:
-    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim", config=config)
+    grounder = GrounderSpec(config=config).build()
     try:
-        g = grounder.start(instruction, frames[0])
-        for obs in frames[1:]:
-            g = grounder.step(obs)
+        session = grounder.begin(instruction)
+        for obs in frames:
+            g = session.step(obs)
         return g.vlm_calls
     finally:
         grounder.close()
 
 
 def bench_grounding(*, cycles: int = 100, seed: int = 0, size: tuple[int, int] = (720, 540),
-                    crossview: str = "geometric") -> dict:
+                    crossview: str = DEFAULT_CROSSVIEW) -> dict:
     from obeyed_core.sim.scenarios import sample_scenario
     from obeyed_core.sim.world import SimWorld, WorldConfig
 
@@ -70,7 +72,7 @@ def bench_grounding(*, cycles: int = 100, seed: int = 0, size: tuple[int, int] =
     scenario = sample_scenario("distractors", k=7, seed=seed)
     frames = capture_rollout(world, scenario, cycles)
     cfg = GrounderConfig(crossview=crossview)  # type: ignore[arg-type]
-    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim", config=cfg)
+    grounder = GrounderSpec(config=cfg).build()
     try:
         time_cycles(grounder, frames[:5], scenario.instruction)  # warm-up: first-call allocations
         timed = time_cycles(grounder, frames, scenario.instruction)

@@ -1,4 +1,4 @@
-"""The live tab: base and wrist streams with switchable layers, the status panel, controls, teleop gizmo.
+"""The live tab: camera streams with switchable layers, the status panel, the run and scenario controls.
 
 A display thread waits for the session's snapshots and pushes every one to the browser as both camera
 images (JPEG at camera resolution, the operator's chosen layer each); the 3D robot, objects, frusta and
@@ -15,12 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import viser
-import viser.transforms as vtf
 
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_layer
-from app.scene3d import Scene3D, grounded_cloud, pose_to_wxyz_pos
+from app.scene3d import Scene3D, grounded_cloud
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
-from app.teleop import TeleopResult
+from app.teleop_tab import TeleopTab
 from obeyed_core.episode.meta import Outcome
 from obeyed_core.sim.objects import BACKGROUNDS
 from obeyed_core.sim.scenarios import (
@@ -71,9 +70,6 @@ class LiveView:
         self.server, self.session, self.scene = server, session, scene
         self._stop = threading.Event()
         self._dirty = threading.Event()
-        self._dragging = False
-        self._drag_client: viser.ClientHandle | None = None
-        self._last_notice = 0.0
         self._scene_version = -1
         self._count = 0
         #: Display-side rates (camera panels, Hz), measured and owned by this view's thread.
@@ -111,8 +107,9 @@ class LiveView:
         with tabs.add_tab("Scenario", viser.Icon.LAYOUT_GRID):
             self._build_scenario_controls()
         with tabs.add_tab("Teleop", viser.Icon.HAND_FINGER):
-            self._build_teleop_controls()
-        session.on_teleop.append(self._on_teleop_result)
+            self.teleop = TeleopTab(server, session, guard=self._guard, notify=self._notify,
+                                    on_drag_end=self._drag_ended)
+        session.on_teleop.append(self.teleop.on_result)
         session.on_episode_end.append(self._on_episode_end)
         self._thread = threading.Thread(target=self._loop, name="obeyed-live-view", daemon=True)
         self._thread.start()
@@ -179,51 +176,9 @@ class LiveView:
         return ScenarioChoice(protocol=self.protocol.value, k=int(self.k.value),
                               background=None if bg == "auto" else bg, seed=int(self.seed.value))
 
-    def _build_teleop_controls(self) -> None:
-        gui, s = self.server.gui, self.session
-        gui.add_markdown("Drag the gizmo at the gripper: the arm follows through IK at the control rate. "
-                         "An unreachable pose is refused; the arm stays and the gizmo snaps back.")
-        grip = gui.add_button_group("Gripper", ("open", "close"))
-
-        @grip.on_click
-        def _(e: viser.GuiEvent) -> None:
-            closed = e.target.value == "close"
-            self._guard(e.client, lambda: s.set_gripper(closed))
-
-        end = gui.add_button("End episode (save recording)", icon=viser.Icon.DEVICE_FLOPPY)
-
-        @end.on_click
-        def _(e: viser.GuiEvent) -> None:
-            self._guard(e.client, s.end_episode)
-
-        limit = gui.add_number("Step limit (0.1 s steps)", s.max_steps, min=1, step=10,
-                               hint="episodes longer than this end with the outcome 'cut at limit'")
-
-        @limit.on_update
-        def _(e: viser.GuiEvent) -> None:
-            self._guard(e.client, lambda: s.set_max_steps(int(limit.value)))
-
-        self.teleop_md = gui.add_markdown("")
-        snap = s.latest()
-        wxyz, pos = pose_to_wxyz_pos(snap.tcp if snap is not None else np.eye(4))
-        self.gizmo = self.server.scene.add_transform_controls("/teleop/tcp_target", scale=0.25, wxyz=wxyz,
-                                                              position=pos, depth_test=False)
-
-        @self.gizmo.on_update
-        def _(e: viser.TransformControlsEvent) -> None:
-            if e.phase == "start":
-                self._dragging, self._drag_client = True, e.client
-            s.teleop_pose(self.gizmo_pose())
-            if e.phase == "end":
-                self._dragging = False
-                self._force_3d = True  # snap the gizmo back now if the last pose was refused
-                self._dirty.set()
-
-    def gizmo_pose(self) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = vtf.SO3(np.asarray(self.gizmo.wxyz, np.float64)).as_matrix()
-        T[:3, 3] = np.asarray(self.gizmo.position, np.float64)
-        return T
+    def _drag_ended(self) -> None:
+        self._force_3d = True
+        self._dirty.set()
 
     def _guard(self, client: viser.ClientHandle | None, fn: Callable[[], object]) -> None:
         """Run an operator command; show its error as a notification instead of losing it in a log."""
@@ -238,14 +193,6 @@ class LiveView:
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
             c.add_notification(title, body, auto_close_seconds=5.0, color=color)  # type: ignore[arg-type]
-
-    def _on_teleop_result(self, res: TeleopResult) -> None:
-        if res.ok:
-            return
-        now = time.monotonic()
-        if now - self._last_notice > 2.0:  # a drag fires many poses; one notice per gesture is enough
-            self._last_notice = now
-            self._notify(self._drag_client, "Teleop: pose refused", res.message)
 
     def _on_episode_end(self, path: object, outcome: Outcome) -> None:
         ok = "success" if outcome.success else "failure"
@@ -297,7 +244,7 @@ class LiveView:
             self._force_3d = True
         now = time.monotonic()
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
-        if self._dragging or snap.teleop_active and not snap.teleop_at_goal:
+        if self.teleop.dragging or snap.teleop_active and not snap.teleop_at_goal:
             rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
         if rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
             self._last_3d, self._force_3d = now, False
@@ -308,7 +255,7 @@ class LiveView:
             self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
             st = snap.status.with_rates(self.rates_hz)
             self.status_md.content = st.to_markdown()
-            self.teleop_md.content = f"**Teleop:** {st.message or 'ready'}  \n**Mode:** {st.mode}"
+            self.teleop.update(st)
 
     def _show_3d(self, snap: Snapshot, *, clouds: bool) -> None:
         """Robot, objects, frusta, the gizmo (and the point clouds), in one atomic update: one browser redraw."""
@@ -325,5 +272,4 @@ class LiveView:
                 frame = snap.obs.frame(view)
                 step = max(1, frame.width // 180)
                 self.scene.update_camera(view, frame, frame.rgb[::step, ::step].copy() if thumbs else None)
-            if not self._dragging:  # follow the arm; after a refused drag this is the snap-back
-                self.gizmo.wxyz, self.gizmo.position = pose_to_wxyz_pos(snap.tcp)
+            self.teleop.follow(snap)

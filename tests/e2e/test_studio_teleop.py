@@ -25,7 +25,7 @@ def test_dragging_the_gizmo_moves_the_arm(ui: Any, studio: Any, artifacts: Path)
     ui.until(lambda: studio.session._scene_version > version, what="the reset")
     ui.click_tab("Teleop")
     time.sleep(1.5)  # the gizmo follows the TCP once the arm is home
-    gizmo = studio.live.gizmo
+    gizmo = studio.live.teleop.gizmo
     q0 = _joints(studio)
     R = vtf.SO3(np.asarray(gizmo.wxyz)).as_matrix()
     p = np.asarray(gizmo.position)
@@ -60,15 +60,15 @@ def test_unreachable_pose_shows_a_message_and_leaves_the_arm(ui: Any, studio: An
     q0 = _joints(studio)
     T = np.eye(4)
     T[:3, 3] = (2.8, 0.0, 0.4)  # the same path as a drag: gizmo pose -> session.teleop_pose
-    studio.live._drag_client = next(iter(studio.server.get_clients().values()))
-    studio.live.gizmo.position = T[:3, 3]
+    studio.live.teleop.drag_client = next(iter(studio.server.get_clients().values()))
+    studio.live.teleop.gizmo.position = T[:3, 3]
     studio.session.teleop_pose(T)
     page.get_by_text("Teleop: pose refused").first.wait_for(timeout=15_000)
     assert "unreachable" in page.get_by_text("out of reach").first.inner_text()
     time.sleep(1.0)
     np.testing.assert_allclose(_joints(studio), q0, atol=3e-3)
     tcp = studio.session.call(lambda: np.asarray(studio.session.world.tcp_pose)[:3, 3].copy())
-    ui.until(lambda: np.linalg.norm(np.asarray(studio.live.gizmo.position) - tcp) < 0.01, timeout=10,
+    ui.until(lambda: np.linalg.norm(np.asarray(studio.live.teleop.gizmo.position) - tcp) < 0.01, timeout=10,
              what="the gizmo to snap back to the TCP")
     page.screenshot(path=str(artifacts / "teleop_refused.png"))
 

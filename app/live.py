@@ -255,7 +255,7 @@ class LiveView:
             self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
             st = snap.status.with_rates(self.rates_hz)
             self.status_md.content = st.to_markdown()
-            self.teleop.update(st)
+            self.teleop.update(st, snap)
 
     def _show_3d(self, snap: Snapshot, *, clouds: bool) -> None:
         """Robot, objects, frusta, the gizmo (and the point clouds), in one atomic update: one browser redraw."""

@@ -36,6 +36,7 @@ from app.status import LiveStatus
 from app.teleop import TeleopController, TeleopPolicy, TeleopResult
 from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.episode.runner import EpisodeRunner, build_policy
+from obeyed_core.eval.grounding import visible_unselected
 from obeyed_core.policy.base import Policy
 from obeyed_core.record.episodes import EpisodeRecording
 from obeyed_core.sim import layout
@@ -78,6 +79,7 @@ class Snapshot:
     seed: int = 0
     teleop_active: bool = False  # a teleop episode is running
     teleop_at_goal: bool = True  # the arm has reached the operator's last accepted pose
+    in_bin: tuple[str, ...] = ()  # objects in the bin now (the Teleop tab's live success read-out)
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,13 @@ class RateMeter:
                 return 0.0
             span = max(self._t[-1] - self._t[0], 1e-9)
             return (len(self._t) - 1) / span
+
+
+def _jog_vector(dxyz_m: tuple[float, float, float], dyaw_deg: float) -> np.ndarray:
+    d = np.array([*dxyz_m, dyaw_deg], np.float64)
+    if d.shape != (4,) or not np.all(np.isfinite(d)):
+        raise ValueError(f"a jog is 3 finite metres and a finite yaw in degrees, got {dxyz_m!r}, {dyaw_deg!r}")
+    return d
 
 
 def _slug(s: str) -> str:
@@ -154,6 +163,7 @@ class LiveSession:
         self.mode = "paused"  # running | paused
         self._step_pending = False
         self._pending_pose: np.ndarray | None = None
+        self._pending_jog: np.ndarray | None = None  # summed (dx, dy, dz m, dyaw deg) of queued jogs
         self._pose_lock = threading.Lock()
         self._cmds: queue.Queue[tuple[Callable[[], Any], Future]] = queue.Queue()
         self._closed = False
@@ -278,7 +288,7 @@ class LiveSession:
 
     def _note_error(self, msg: str) -> None:
         self.errors.append(msg)
-        self.status.message = msg
+        self.status.say(msg, time.monotonic())
 
     # ------------------------------------------------------------------------------------------ events
     def _emit(self, event: SessionEvent) -> None:
@@ -316,6 +326,10 @@ class LiveSession:
         st.phase = self.policy.status.phase if self.policy is not None and self.recorder_kind == "policy" else (
             "teleop" if teleop else "-")
         st.recording = str(self.recorder.path) if self.recorder is not None else ""
+        st.max_steps = self.runner.max_steps if self.runner is not None else self.max_steps
+        st.expire_message(time.monotonic())
+        st.in_bin = list(w.objects_in_bin())
+        st.unselected = self._unselected()
         st.rates_hz["sim"] = round(self.tick_rate.rate(), 2)
         assert self.obs is not None
         snap = Snapshot(
@@ -324,17 +338,28 @@ class LiveSession:
             scene_version=self._scene_version, object_names=list(w.object_names),
             background=self.scenario.background if self.scenario else "none",
             seed=self.scenario.seed if self.scenario else 0, teleop_active=teleop,
-            teleop_at_goal=self.teleop.at_goal(self.obs.q))
+            teleop_at_goal=self.teleop.at_goal(self.obs.q), in_bin=tuple(st.in_bin))
         with self._cond:
             self._seq = snap.seq
             self._snapshot = snap
             self._cond.notify_all()
 
+    def _unselected(self) -> dict[str, list[str]]:
+        """Per view, task objects the sim shows there that the grounding did not select: the live warning
+        that a named object is in sight but the policy is not given it (needs the sim's ground truth)."""
+        g, obs = self.grounded, self.obs
+        if g is None or obs is None or obs.base.seg is None or obs.wrist.seg is None:
+            return {}
+        return {str(v): ns for v, ns in visible_unselected(obs, g).items() if ns}
+
     # ------------------------------------------------------------------------------------------ one tick
     def _tick(self) -> None:
-        pose = self._take_pose()
+        pose, jog = self._take_pose()
         if pose is not None:
             self._teleop_pose(pose)
+        if jog is not None:
+            self._start_teleop()  # first, so the jog steps from the fresh episode's home pose
+            self._teleop_result(self.teleop.jog(self.world.joint_positions, (jog[0], jog[1], jog[2]), jog[3]))
         runner = self.runner
         if self.mode == "running" or self._step_pending:
             self._step_pending = False
@@ -444,10 +469,11 @@ class LiveSession:
             self._emit(SessionEvent("episode_end", path=path, outcome=outcome))
 
     # ------------------------------------------------------------------------------------------ teleop
-    def _take_pose(self) -> np.ndarray | None:
+    def _take_pose(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         with self._pose_lock:
             p, self._pending_pose = self._pending_pose, None
-        return p
+            j, self._pending_jog = self._pending_jog, None
+        return p, j
 
     def _start_teleop(self) -> None:
         if self.mode == "running":
@@ -459,13 +485,14 @@ class LiveSession:
             self.teleop.goal, self.teleop.gripper = goal, gripper
 
     def _teleop_pose(self, T: np.ndarray) -> TeleopResult:
-        res = self.teleop.request(T, self.world.joint_positions)
+        return self._teleop_result(self.teleop.request(T, self.world.joint_positions))
+
+    def _teleop_result(self, res: TeleopResult) -> TeleopResult:
+        """An accepted goal starts (or continues) the teleop episode; a refusal is said and leaves the arm."""
         if res.ok:
             self._start_teleop()
             self.teleop.goal = res.goal.copy()
-            self.status.message = ""
-        else:
-            self.status.message = res.message
+        self.status.say(res.message, time.monotonic())
         self._emit(SessionEvent("teleop", teleop=res))
         return res
 
@@ -478,6 +505,23 @@ class LiveSession:
     def teleop_pose_now(self, T_world_tcp: np.ndarray) -> TeleopResult:
         """Solve one gizmo pose on the worker and return the result (tests, scripted teleop)."""
         return self.call(lambda: self._teleop_pose(np.asarray(T_world_tcp, np.float64)))
+
+    def jog(self, dxyz_m: tuple[float, float, float], dyaw_deg: float = 0.0) -> TeleopResult:
+        """Step the teleop goal along the world axes (and about world z) from where the goal is now."""
+        d = _jog_vector(dxyz_m, dyaw_deg)
+        return self.call(lambda: self._teleop_result(
+            self.teleop.jog(self.world.joint_positions, (d[0], d[1], d[2]), d[3])))
+
+    def queue_jog(self, dxyz_m: tuple[float, float, float], dyaw_deg: float = 0.0) -> None:
+        """Queue a jog without waiting (keys, buttons): the jogs queued within one tick add up and are
+        applied together at the next one, so a held key never piles up commands behind the control loop."""
+        d = _jog_vector(dxyz_m, dyaw_deg)
+        with self._pose_lock:
+            self._pending_jog = d if self._pending_jog is None else self._pending_jog + d
+
+    def home(self) -> TeleopResult:
+        """Drive the arm back to the home joints (starting a teleop episode, like any teleop command)."""
+        return self.call(lambda: self._teleop_result(self.teleop.home()))
 
     def set_gripper(self, closed: bool) -> None:
         def fn() -> None:
@@ -512,7 +556,7 @@ class LiveSession:
         self.instruction = sc.instruction
         self.status.scenario = {"protocol": sc.protocol, "k": sc.k, "background": sc.background, "seed": sc.seed,
                                 "target": sc.target, "objects": sc.names}
-        self.status.message = ""
+        self.status.say("", time.monotonic())
         self._scene_version += 1
         self.obs = self.world.observe(self.instruction)
         self._ground()

@@ -3,7 +3,8 @@
 Kept free of viser and SAPIEN so the rules are testable alone: `request` solves IK (the library's
 closed-form `solve_ik`, branch nearest the current joints) and refuses poses that are out of reach,
 below the table, or that would flip the arm to another IK branch; a refusal leaves the goal, and so the
-arm, where it was. `next_target` walks the commanded joints towards the goal at most the UR10e's joint
+arm, where it was. `jog` steps the goal along the world axes (keys), `home` sends it to the start pose.
+`next_target` walks the commanded joints towards the goal at most the UR10e's joint
 speed per control step (120 deg/s base and shoulder, 180 deg/s the
 others), so a fast drag moves the arm smoothly at the control rate.
 """
@@ -16,9 +17,11 @@ import numpy as np
 
 from obeyed_core.policy.base import EpisodeContext, PolicyStatus
 from obeyed_core.sim import layout
-from obeyed_core.sim.ik import solve_ik
-from obeyed_core.sim.ur10e import MAX_VELOCITY, fk_tcp
+from obeyed_core.sim.ik import WRIST_REACH, solve_ik
+from obeyed_core.sim.ur10e import DH_D, MAX_VELOCITY, Q_HOME, T_TCP_FLANGE, fk_tcp
 from obeyed_core.types import GroundedObservation, Observation
+
+TABLE_TOP_Z = 0.0  # the robot base frame's z = 0 is the table top
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,42 @@ class TeleopConfig:
     min_tcp_z: float = 0.01  # m above the table top: lower targets would drive the fingers into it
     max_joint_jump: float = 1.5  # rad: a larger change on one joint means IK switched branch (arm flip)
     control_dt: float = 1.0 / layout.CONTROL_HZ
+    warn_height: float = 0.05  # m above the table top: the read-out warns below this
+    warn_reach: float = 0.92  # fraction of the wrist's reach: the read-out warns beyond this
+
+
+#: Jog step sizes the Teleop tab offers: translation (mm) and yaw about the world z axis (deg).
+JOG_STEPS_MM: tuple[int, ...] = (1, 5, 20, 50)
+JOG_STEPS_DEG: tuple[int, ...] = (2, 10, 30)
+
+
+@dataclass(frozen=True)
+class TcpLimits:
+    """Where a TCP pose sits against the table and the arm's reach: what the read-out shows and warns about."""
+
+    height_m: float  # TCP above the table top
+    reach: float  # wrist-centre distance from the shoulder as a fraction of the maximum
+    min_height_m: float
+    warn_height_m: float
+    warn_reach: float
+
+    @property
+    def below_table(self) -> bool:
+        return self.height_m < self.min_height_m
+
+    @property
+    def warning(self) -> str:
+        """One line naming the nearest limit ("" when the pose is well inside both)."""
+        if self.below_table:
+            return (f"below the table limit ({self.height_m * 100:.1f} cm < {self.min_height_m * 100:.0f} cm): "
+                    "refused")
+        if self.reach > 1.0:
+            return f"beyond reach ({self.reach * 100:.0f} % of the arm's reach): refused"
+        if self.height_m < self.warn_height_m:
+            return f"near the table: {self.height_m * 100:.1f} cm above it (limit {self.min_height_m * 100:.0f} cm)"
+        if self.reach > self.warn_reach:
+            return f"near the reach limit: {self.reach * 100:.0f} % of the arm's reach"
+        return ""
 
 
 @dataclass
@@ -37,6 +76,13 @@ class TeleopResult:
     ok: bool
     goal: np.ndarray  # (6,) joint goal now in force
     message: str = ""
+
+
+def wrist_distance(T_world_tcp: np.ndarray) -> float:
+    """Distance of the pose's wrist centre from the shoulder: the quantity `solve_ik` bounds by WRIST_REACH."""
+    T06 = np.asarray(T_world_tcp, np.float64) @ T_TCP_FLANGE
+    wrist = T06[:3, 3] - float(DH_D[5]) * T06[:3, 2]
+    return float(np.linalg.norm(wrist - np.array([0.0, 0.0, float(DH_D[0])])))
 
 
 class TeleopController:
@@ -58,7 +104,7 @@ class TeleopController:
         q_now = np.asarray(q_now, np.float64)[:6]
         held = self.goal if self.goal is not None else q_now.copy()
         T = np.asarray(T_world_tcp, np.float64)
-        z = float(T[2, 3])
+        z = float(T[2, 3]) - TABLE_TOP_Z
         if z < self.config.min_tcp_z:
             return TeleopResult(False, held, f"unreachable: TCP {z * 100:.1f} cm is below the table top "
                                              f"(min {self.config.min_tcp_z * 100:.0f} cm); arm not moved")
@@ -71,6 +117,34 @@ class TeleopController:
                                              f"{np.degrees(jump):.0f} deg (another IK branch); arm not moved")
         self.goal = np.asarray(res.q, np.float64).copy()
         return TeleopResult(True, self.goal.copy())
+
+    def limits(self, T_world_tcp: np.ndarray) -> TcpLimits:
+        """The pose's height above the table and its share of the arm's reach."""
+        T = np.asarray(T_world_tcp, np.float64)
+        c = self.config
+        return TcpLimits(float(T[2, 3] - TABLE_TOP_Z), wrist_distance(T) / WRIST_REACH, c.min_tcp_z, c.warn_height,
+                         c.warn_reach)
+
+    def goal_pose(self, q_now: np.ndarray) -> np.ndarray:
+        """The TCP pose of the goal in force (of `q_now` when there is none): what a jog steps from, so
+        repeated key presses add up even before the arm has caught up."""
+        goal = self.goal
+        return fk_tcp(goal if goal is not None else np.asarray(q_now, np.float64)[:6])
+
+    def jog(self, q_now: np.ndarray, dxyz_m: tuple[float, float, float], dyaw_deg: float = 0.0) -> TeleopResult:
+        """Move the goal by `dxyz_m` along the world axes and turn it by `dyaw_deg` about the world z axis."""
+        T = self.goal_pose(q_now)
+        T[:3, 3] += np.asarray(dxyz_m, np.float64)
+        if dyaw_deg:
+            a = np.radians(dyaw_deg)
+            Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+            T[:3, :3] = Rz @ T[:3, :3]
+        return self.request(T, q_now)
+
+    def home(self) -> TeleopResult:
+        """Send the arm back to the home joints (the pose every episode starts from)."""
+        self.goal = Q_HOME.copy()
+        return TeleopResult(True, self.goal.copy(), "going home")
 
     def next_target(self, q_now: np.ndarray) -> np.ndarray:
         """The 7-d target for this control step: joints one speed-limited step towards the goal + gripper."""

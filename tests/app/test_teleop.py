@@ -83,3 +83,59 @@ def test_at_goal_survives_the_goal_being_reset_mid_check(monkeypatch: pytest.Mon
     monkeypatch.setattr(TeleopController, "goal", Flaky(), raising=False)
     assert c.at_goal(Q_HOME) is True
     assert Flaky.reads == 1
+
+
+def test_jogs_step_the_goal_along_world_axes_and_add_up_before_the_arm_moves() -> None:
+    tc = TeleopController()
+    p0 = fk_tcp(Q_HOME)[:3, 3]
+    assert tc.jog(Q_HOME, (0.02, 0.0, 0.0)).ok
+    assert tc.jog(Q_HOME, (0.02, 0.0, 0.0)).ok  # the arm has not moved: the second jog steps from the goal
+    assert tc.jog(Q_HOME, (0.0, -0.01, 0.05)).ok
+    assert tc.goal is not None
+    np.testing.assert_allclose(fk_tcp(tc.goal)[:3, 3] - p0, (0.04, -0.01, 0.05), atol=1e-3)
+    np.testing.assert_allclose(fk_tcp(tc.goal)[:3, :3], fk_tcp(Q_HOME)[:3, :3], atol=1e-3)  # orientation kept
+
+
+def test_a_yaw_jog_turns_about_the_world_z_axis_only() -> None:
+    tc = TeleopController()
+    assert tc.jog(Q_HOME, (0.0, 0.0, 0.0), 10.0).ok
+    R0, R1 = fk_tcp(Q_HOME)[:3, :3], fk_tcp(tc.goal)[:3, :3]  # type: ignore[arg-type]
+    np.testing.assert_allclose(R1[:, 2], R0[:, 2], atol=1e-3)  # the gripper still points the same way (down)
+    angle = np.degrees(np.arccos(np.clip(R0[:, 0] @ R1[:, 0], -1, 1)))
+    assert abs(angle - 10.0) < 0.5
+    np.testing.assert_allclose(fk_tcp(tc.goal)[:3, 3], fk_tcp(Q_HOME)[:3, 3], atol=1e-3)  # type: ignore[arg-type]
+
+
+def test_jogging_into_the_table_is_refused_and_the_readout_warns_first() -> None:
+    tc = TeleopController()
+    z0 = fk_tcp(Q_HOME)[2, 3]
+    assert tc.jog(Q_HOME, (0.0, 0.0, -(z0 - 0.03))).ok  # 3 cm above the table: allowed, but warned about
+    assert tc.goal is not None
+    near = tc.limits(fk_tcp(tc.goal))
+    assert abs(near.height_m - 0.03) < 1e-3 and "near the table" in near.warning and not near.below_table
+    held = tc.goal.copy()
+    res = tc.jog(Q_HOME, (0.0, 0.0, -0.05))
+    assert not res.ok and "below the table" in res.message
+    np.testing.assert_array_equal(tc.goal, held)
+    T = fk_tcp(held)
+    T[2, 3] = -0.01
+    assert "below the table limit" in tc.limits(T).warning
+    assert tc.limits(fk_tcp(Q_HOME)).warning == ""  # home is well inside both limits
+
+
+def test_the_reach_limit_is_warned_before_it_is_refused() -> None:
+    tc = TeleopController()
+    T = fk_tcp(Q_HOME)
+    T[:3, 3] = (1.15, -0.05, 0.3)
+    lim = tc.limits(T)
+    assert 0.92 < lim.reach <= 1.0 and "near the reach limit" in lim.warning, lim
+    T[:3, 3] = (1.6, -0.05, 0.3)
+    assert tc.limits(T).reach > 1.0 and "beyond reach" in tc.limits(T).warning
+    assert not tc.request(T, Q_HOME).ok
+
+
+def test_home_sends_the_goal_to_the_start_joints() -> None:
+    tc = TeleopController()
+    assert tc.jog(Q_HOME, (0.1, 0.1, -0.1)).ok
+    assert tc.home().ok
+    np.testing.assert_array_equal(tc.goal, Q_HOME)

@@ -1,0 +1,70 @@
+// Teleop by keyboard (and gamepad) for the studio's Teleop tab.
+// viser forwards no key events to Python, so this script turns keys into clicks on the tab's own jog
+// buttons: every command then takes the same path as a mouse click (viser's websocket, the session's
+// command queue). It acts only while the Teleop tab is shown and no text field has the focus, and it
+// takes its keys from viser's camera (which also listens to WASD / QE / arrows) only then.
+(function () {
+  if (window.__obeyedTeleopKeys) return;
+  window.__obeyedTeleopKeys = true;
+  const KEYS = {
+    KeyW: "x+", ArrowUp: "x+", KeyS: "x-", ArrowDown: "x-",
+    KeyA: "y+", ArrowLeft: "y+", KeyD: "y-", ArrowRight: "y-",
+    KeyR: "z+", PageUp: "z+", KeyF: "z-", PageDown: "z-",
+    KeyQ: "yaw+", KeyE: "yaw-",
+    KeyC: "close", KeyO: "open", KeyH: "home", Enter: "End episode (save recording)",
+    Digit1: "1 mm", Digit2: "5 mm", Digit3: "20 mm", Digit4: "50 mm",
+    Digit7: "2 deg", Digit8: "10 deg", Digit9: "30 deg",
+  };
+  const REPEAT_MS = 120; // a held key jogs at most this often (the arm moves at 10 Hz)
+  let last = 0;
+  function button(label) {
+    for (const b of document.querySelectorAll("button")) {
+      if (b.offsetParent !== null && b.textContent.trim() === label) return b;
+    }
+    return null;
+  }
+  function teleopShown() { return button("home") !== null; }
+  function typing(t) {
+    return t instanceof HTMLElement && (t.isContentEditable || ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName));
+  }
+  function press(label) {
+    const b = button(label);
+    if (b) b.click();
+    return b !== null;
+  }
+  function onKey(e) {
+    const label = KEYS[e.code];
+    if (!label || e.ctrlKey || e.metaKey || e.altKey || typing(e.target) || typing(document.activeElement)) return;
+    if (!teleopShown()) return;
+    e.preventDefault();
+    e.stopImmediatePropagation(); // the camera's WASD / arrow movement stays still while jogging
+    if (e.type !== "keydown") return;
+    const now = performance.now();
+    if (e.repeat && now - last < REPEAT_MS) return;
+    last = now;
+    press(label);
+  }
+  window.addEventListener("keydown", onKey, true);
+  window.addEventListener("keyup", onKey, true);
+  // Gamepad (browser Gamepad API): left stick x / y, right stick z, A close, B open, Y home, through the
+  // same buttons. Polled because the API has no input events.
+  const PAD = [[0, "y-", "y+"], [1, "x-", "x+"], [3, "z-", "z+"]];
+  const PAD_BUTTONS = [[0, "close"], [1, "open"], [3, "home"]];
+  const held = new Set();
+  setInterval(function () {
+    if (!navigator.getGamepads || !teleopShown()) return;
+    for (const pad of navigator.getGamepads()) {
+      if (!pad) continue;
+      for (const [axis, pos, neg] of PAD) {
+        const v = pad.axes[axis] || 0;
+        if (Math.abs(v) > 0.5) press(v > 0 ? pos : neg);
+      }
+      for (const [i, label] of PAD_BUTTONS) {
+        const down = pad.buttons[i] && pad.buttons[i].pressed;
+        const key = pad.index + ":" + i;
+        if (down && !held.has(key)) press(label);
+        if (down) held.add(key); else held.delete(key);
+      }
+    }
+  }, REPEAT_MS);
+})();

@@ -26,6 +26,7 @@ A body over MAX_BODY_BYTES is refused with 413 before it is parsed; a frame hold
 
 from __future__ import annotations
 
+import multiprocessing
 import re
 import struct
 import threading
@@ -176,8 +177,12 @@ class JobOut(BaseModel):
     job: str
     out: str
     state: Literal["running", "done", "failed"]
+    phase: Literal["starting", "reading frames", "writing files", "done", "failed"]
     done: int
     total: int
+    elapsed_s: float
+    eta_s: float | None  # seconds left of the frame reading (None until a rate is known)
+    pid: int | None  # the export process (not the studio's: the export runs off its control loop)
     error: str
     report: dict[str, Any] | None
 
@@ -245,15 +250,35 @@ class _Job:
     id: str
     out: Path
     state: str = "running"  # running | done | failed
+    phase: str = "starting"  # starting | reading frames | writing files | done | failed
     done: int = 0
     total: int = 0
     error: str = ""
     report: dict[str, Any] | None = None
-    started: float = field(default_factory=time.time)
+    started: float = field(default_factory=time.monotonic)
+    first_progress: tuple[float, int] | None = None  # (time, done) of the first progress report
+    pid: int | None = None
+
+    def progress(self, done: int, total: int, now: float) -> None:
+        self.done, self.total = done, total
+        if self.first_progress is None:
+            self.first_progress = (now, done)
+        self.phase = "writing files" if total and done >= total else "reading frames"
+
+    def eta_s(self, now: float) -> float | None:
+        """Seconds left of the frame reading at the rate since the first report (the writing after it
+        has no count: the phase says when it runs)."""
+        if self.first_progress is None or self.phase != "reading frames":
+            return 0.0 if self.phase in ("writing files", "done") else None
+        t0, d0 = self.first_progress
+        rate = (self.done - d0) / max(now - t0, 1e-6)
+        return round((self.total - self.done) / rate, 1) if rate > 0 else None
 
     def json(self) -> dict[str, Any]:
-        return {"job": self.id, "out": str(self.out), "state": self.state, "done": self.done,
-                "total": self.total, "error": self.error, "report": self.report}
+        now = time.monotonic()
+        return {"job": self.id, "out": str(self.out), "state": self.state, "phase": self.phase,
+                "done": self.done, "total": self.total, "elapsed_s": round(now - self.started, 1),
+                "eta_s": self.eta_s(now), "pid": self.pid, "error": self.error, "report": self.report}
 
 
 class _Jobs:
@@ -490,21 +515,70 @@ def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
         return JSONResponse(job.json())
 
 
+#: Seconds between two progress reports of an export process (a report per frame-view would flood the pipe).
+EXPORT_PROGRESS_EVERY_S = 0.2
+
+
 def _run_export(ctx: _Ctx, body: ExportBody, job: _Job) -> None:
-    from obeyed_core.export.seg import export_seg
-
-    def progress(done: int, total: int) -> None:
-        job.done, job.total = done, total
-
+    """Run the export in its own (spawned) process and follow its reports: the studio's control loop
+    shares the GIL with this server, so an export in a thread here slows the live sim and itself."""
+    mp = multiprocessing.get_context("spawn")
+    recv, send = mp.Pipe(duplex=False)
+    kwargs = {"fmt": body.format, "val_fraction": body.val_fraction, "classes": body.classes,
+              "reviewed_only": body.reviewed_only, "views": tuple(body.views), "every_n": body.every_n,
+              "overwrite": body.overwrite}
+    proc = mp.Process(target=_export_process, args=(str(ctx.episodes_dir), str(job.out), kwargs, send),
+                      name=f"obeyed-export-{job.id}", daemon=True)
     try:
-        report = export_seg(ctx.episodes_dir, job.out, fmt=body.format, val_fraction=body.val_fraction,
-                            classes=body.classes, reviewed_only=body.reviewed_only, views=tuple(body.views),
-                            progress=False, every_n=body.every_n, overwrite=body.overwrite,
-                            on_progress=progress)
-        job.report = report.to_json()
-        job.state = "done"
+        proc.start()
+        job.pid = proc.pid
+        send.close()
+        _follow_export(recv, job)
     except Exception as e:  # reported to the page, which shows it
         job.error, job.state = f"{type(e).__name__}: {e}", "failed"
+    finally:
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.terminate()
+    if job.state == "running":
+        job.error = f"the export process ended without a result (exit code {proc.exitcode})"
+        job.phase, job.state = "failed", "failed"
+
+
+def _follow_export(recv: Any, job: _Job) -> None:
+    while True:
+        try:
+            kind, *rest = recv.recv()
+        except EOFError:
+            return
+        if kind == "progress":
+            job.progress(int(rest[0]), int(rest[1]), time.monotonic())
+        elif kind == "done":
+            job.report, job.phase, job.state = rest[0], "done", "done"
+        else:
+            job.error, job.phase, job.state = str(rest[0]), "failed", "failed"
+
+
+def _export_process(episodes_dir: str, out: str, kwargs: dict[str, Any], send: Any) -> None:
+    """The export process: export_seg with its progress and its result sent through `send`."""
+    from obeyed_core.export.seg import export_seg
+
+    last = 0.0
+
+    def progress(done: int, total: int) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if now - last >= EXPORT_PROGRESS_EVERY_S or done >= total:
+            last = now
+            send.send(("progress", done, total))
+
+    try:
+        report = export_seg(episodes_dir, out, progress=False, on_progress=progress, **kwargs)
+        send.send(("done", report.to_json()))
+    except Exception as e:
+        send.send(("failed", f"{type(e).__name__}: {e}"))
+    finally:
+        send.close()
 
 
 # --- JSON of what the routes answer -------------------------------------------------------------------

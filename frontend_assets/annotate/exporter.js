@@ -17,7 +17,9 @@ function request() {
 function showProgress(job) {
   const pct = job.total ? Math.round((100 * job.done) / job.total) : 0;
   $("export-progress").firstElementChild.style.width = `${pct}%`;
-  $("export-status").textContent = `exporting… ${job.done} / ${job.total || "?"} frame-views`;
+  const eta = job.phase === "reading frames" && job.eta_s != null ? `, ~${Math.ceil(job.eta_s)} s left` : "";
+  $("export-status").textContent =
+    `${job.phase}… ${job.done} / ${job.total || "?"} frame-views${eta} → ${job.out}`;
 }
 function showDone(job) {
   const rep = job.report;

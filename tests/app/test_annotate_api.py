@@ -4,6 +4,7 @@ stale), accept, propagate, history and the export job."""
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -188,11 +189,16 @@ def test_export_job(client: TestClient, tmp_path: Path) -> None:
     r = client.post("/api/annotate/export", json={"format": "coco", "val_fraction": 0, "name": "run1"})
     assert r.status_code == 202
     job = r.json()
+    assert job["out"] == str(tmp_path / "exports" / "run1") and job["phase"] == "starting"  # the path up front
     deadline = time.monotonic() + 60
+    seen = []
     while job["state"] == "running" and time.monotonic() < deadline:
         time.sleep(0.1)
         job = client.get(f"/api/annotate/export/{job['job']}").json()
-    assert job["state"] == "done", job
+        seen.append((job["phase"], job["eta_s"]))
+    assert job["state"] == "done" and job["phase"] == "done" and job["eta_s"] == 0.0, job
+    assert job["pid"] not in (None, os.getpid())  # its own process: the studio's control loop keeps its GIL
+    assert job["elapsed_s"] > 0 and all(ph in ("starting", "reading frames", "writing files") for ph, _ in seen[:-1])
     assert job["done"] == job["total"] == (4 + 1) * 2
     out = tmp_path / "exports" / "run1"
     assert Path(job["out"]) == out and job["report"]["corrected_images"] == 1
@@ -305,3 +311,16 @@ def test_non_finite_numbers_in_a_body_get_a_plain_json_422(tmp_path: Path, raw: 
     (err,) = r.json()["detail"]  # strict JSON: json.loads above would accept NaN, so check the text too
     assert err["loc"][-1] in ("val_fraction", "every_n") and "NaN" not in r.text.replace('"NaN"', "")
     assert err["input"] in ("NaN", "Infinity", "-Infinity")
+
+
+def test_export_eta_comes_from_the_rate_since_the_first_report() -> None:
+    from app.annotate import _Job
+
+    job = _Job(id="j", out=Path("x"))
+    assert job.json()["eta_s"] is None and job.json()["phase"] == "starting"
+    job.progress(100, 1100, now=10.0)
+    assert job.eta_s(10.0) is None  # one report: no rate yet
+    job.progress(300, 1100, now=12.0)  # 100 frame-views a second
+    assert job.phase == "reading frames" and job.eta_s(12.0) == 8.0
+    job.progress(1100, 1100, now=20.0)
+    assert job.phase == "writing files" and job.eta_s(20.0) == 0.0

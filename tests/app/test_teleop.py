@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -139,3 +143,30 @@ def test_home_sends_the_goal_to_the_start_joints() -> None:
     assert tc.jog(Q_HOME, (0.1, 0.1, -0.1)).ok
     assert tc.home().ok
     np.testing.assert_array_equal(tc.goal, Q_HOME)
+
+
+@pytest.mark.sim
+def test_queued_jogs_add_up_into_one_goal_and_start_a_teleop_episode(sim_world: Any, tmp_path: Path) -> None:
+    from app.session import LiveSession, ScenarioChoice
+    from obeyed_core.pipeline import PerceptionGrounder
+
+    s = LiveSession(sim_world, PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim"),
+                    episodes_dir=tmp_path, realtime=False)
+    s.start(ScenarioChoice(protocol="distractors", k=0, seed=3))
+    try:
+        def queue_two() -> None:  # on the worker, so no tick runs between the two jogs
+            s.queue_jog((0.03, 0.0, 0.0))
+            s.queue_jog((0.0, 0.0, -0.02), 5.0)
+        s.call(queue_two)
+        home = fk_tcp(Q_HOME)
+        step = s.step
+        while s.step < step + 3:
+            time.sleep(0.01)
+        goal = s.call(lambda: None if s.teleop.goal is None else s.teleop.goal.copy())
+        assert goal is not None and s.recorder_kind == "teleop"
+        np.testing.assert_allclose(fk_tcp(goal)[:3, 3] - home[:3, 3], (0.03, 0.0, -0.02), atol=1e-3)
+        assert s.home().ok
+        np.testing.assert_array_equal(s.call(lambda: s.teleop.goal), Q_HOME)
+    finally:
+        s.stop()
+        s.grounder.close()

@@ -47,11 +47,16 @@
   window.addEventListener("keydown", onKey, true);
   window.addEventListener("keyup", onKey, true);
   // Gamepad (browser Gamepad API): left stick x / y, right stick z, A close, B open, Y home, through the
-  // same buttons. Polled because the API has no input events.
+  // same buttons. Polled (the API has no input events) only once a pad has connected: looking up the
+  // buttons lays the page out, which a page without a pad should not pay for.
   const PAD = [[0, "y-", "y+"], [1, "x-", "x+"], [3, "z-", "z+"]];
   const PAD_BUTTONS = [[0, "close"], [1, "open"], [3, "home"]];
   const held = new Set();
-  setInterval(function () {
+  let polling = false;
+  window.addEventListener("gamepadconnected", function () {
+    if (!polling) { polling = true; setInterval(pollPads, REPEAT_MS); }
+  });
+  function pollPads() {
     if (!navigator.getGamepads || !teleopShown()) return;
     for (const pad of navigator.getGamepads()) {
       if (!pad) continue;
@@ -66,5 +71,5 @@
         if (down) held.add(key); else held.delete(key);
       }
     }
-  }, REPEAT_MS);
+  }
 })();

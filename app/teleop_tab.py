@@ -73,12 +73,14 @@ class TeleopTab:
         steps = gui.add_button_group("Step", tuple(f"{s} mm" for s in JOG_STEPS_MM))
         turns = gui.add_button_group("Turn", tuple(f"{s} deg" for s in JOG_STEPS_DEG))
 
+        # Async callbacks: viser awaits them in message order (plain ones race in its thread pool), so a
+        # step-size key followed at once by a jog key always jogs by the new step.
         @steps.on_click
-        def _(e: viser.GuiEvent) -> None:
+        async def _(e: viser.GuiEvent) -> None:
             self.step_mm = float(str(e.target.value).split()[0])
 
         @turns.on_click
-        def _(e: viser.GuiEvent) -> None:
+        async def _(e: viser.GuiEvent) -> None:
             self.step_deg = float(str(e.target.value).split()[0])
 
         for axis in ("x", "y", "z"):
@@ -94,7 +96,7 @@ class TeleopTab:
         group = self.server.gui.add_button_group(label, options)
 
         @group.on_click
-        def _(e: viser.GuiEvent) -> None:
+        async def _(e: viser.GuiEvent) -> None:  # in order (see _build_jog); queue_jog never blocks
             self._guard(e.client, lambda: self.jog(str(e.target.value)))
 
     def jog(self, button: str) -> None:

@@ -224,7 +224,7 @@ def test_pick_and_place_into_the_bin_by_keys_alone(ui: Any, studio: Any, artifac
 def test_the_step_limit_is_warned_before_it_cuts(ui: Any, studio: Any, artifacts: Path,
                                                 near_target_scene: Any) -> None:
     before = _episode_names(studio)
-    studio.session.set_max_steps(60)  # 6 s: inside the warning window from the first step
+    studio.session.set_max_steps(30)  # 3 s: inside the warning window from the first step
     try:
         ui.page.keyboard.press("KeyR")
         ui.page.get_by_text(re.compile(r"^Teleop: \d+ s left$")).first.wait_for(timeout=10_000)
@@ -233,4 +233,4 @@ def test_the_step_limit_is_warned_before_it_cuts(ui: Any, studio: Any, artifacts
         (ep,) = ui.until(lambda: _new_teleop_episodes(studio, before), timeout=120, what="the cut episode")
     finally:
         studio.session.set_max_steps(600)
-    assert ep.outcome["cut_at_limit"] is True and warned_at < 60, (ep.outcome, warned_at)
+    assert ep.outcome["cut_at_limit"] is True and warned_at < 30, (ep.outcome, warned_at)

@@ -26,9 +26,12 @@ A body over MAX_BODY_BYTES is refused with 413 before it is parsed; a frame hold
 
 from __future__ import annotations
 
-import multiprocessing
+import json
+import os
 import re
 import struct
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -61,7 +64,10 @@ from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import EpisodeReader
 from obeyed_core.types import VIEWS
 
-ASSETS = Path(__file__).resolve().parent.parent / "frontend_assets" / "annotate"
+ROOT = Path(__file__).resolve().parent.parent
+ASSETS = ROOT / "frontend_assets" / "annotate"
+#: Seconds between two progress reports of an export process (a report per frame-view would flood the pipe).
+EXPORT_PROGRESS_EVERY_S = 0.2
 _NAME = re.compile(r"^[A-Za-z0-9._-]{1,120}$")
 _MEDIA = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".svg": "image/svg+xml"}
 ViewName = Literal["base", "wrist"]
@@ -515,70 +521,74 @@ def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
         return JSONResponse(job.json())
 
 
-#: Seconds between two progress reports of an export process (a report per frame-view would flood the pipe).
-EXPORT_PROGRESS_EVERY_S = 0.2
-
-
 def _run_export(ctx: _Ctx, body: ExportBody, job: _Job) -> None:
-    """Run the export in its own (spawned) process and follow its reports: the studio's control loop
-    shares the GIL with this server, so an export in a thread here slows the live sim and itself."""
-    mp = multiprocessing.get_context("spawn")
-    recv, send = mp.Pipe(duplex=False)
-    kwargs = {"fmt": body.format, "val_fraction": body.val_fraction, "classes": body.classes,
-              "reviewed_only": body.reviewed_only, "views": tuple(body.views), "every_n": body.every_n,
-              "overwrite": body.overwrite}
-    proc = mp.Process(target=_export_process, args=(str(ctx.episodes_dir), str(job.out), kwargs, send),
-                      name=f"obeyed-export-{job.id}", daemon=True)
+    """Run the export in its own process and follow its reports: the studio's control loop shares the GIL
+    with this server, so an export in a thread here slows the live sim and itself. A fresh interpreter
+    (not multiprocessing, which re-runs an unguarded main script) that reads its arguments from stdin and
+    writes one JSON line per report to stdout."""
+    args = {"episodes_dir": str(ctx.episodes_dir), "out": str(job.out), "fmt": body.format,
+            "val_fraction": body.val_fraction, "classes": body.classes, "reviewed_only": body.reviewed_only,
+            "views": list(body.views), "every_n": body.every_n, "overwrite": body.overwrite}
+    cmd = [sys.executable, "-c", "from app.annotate import export_process_main; export_process_main()"]
+    path = [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]  # the child imports this same `app`
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
     try:
-        proc.start()
-        job.pid = proc.pid
-        send.close()
-        _follow_export(recv, job)
-    except Exception as e:  # reported to the page, which shows it
-        job.error, job.state = f"{type(e).__name__}: {e}", "failed"
-    finally:
-        proc.join(5.0)
-        if proc.is_alive():
-            proc.terminate()
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    except OSError as e:
+        job.error, job.phase, job.state = f"the export process did not start: {e}", "failed", "failed"
+        return
+    job.pid = proc.pid
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write(json.dumps(args))
+    proc.stdin.close()
+    for line in proc.stdout:
+        _apply_report(job, line)
+    code = proc.wait()
     if job.state == "running":
-        job.error = f"the export process ended without a result (exit code {proc.exitcode})"
+        job.error = f"the export process ended without a result (exit code {code})"
         job.phase, job.state = "failed", "failed"
 
 
-def _follow_export(recv: Any, job: _Job) -> None:
-    while True:
-        try:
-            kind, *rest = recv.recv()
-        except EOFError:
-            return
-        if kind == "progress":
-            job.progress(int(rest[0]), int(rest[1]), time.monotonic())
-        elif kind == "done":
-            job.report, job.phase, job.state = rest[0], "done", "done"
-        else:
-            job.error, job.phase, job.state = str(rest[0]), "failed", "failed"
+def _apply_report(job: _Job, line: str) -> None:
+    try:
+        msg = json.loads(line)
+    except ValueError:
+        return  # not a report (a library printed to stdout)
+    kind = msg.get("kind") if isinstance(msg, dict) else None
+    if kind == "progress":
+        job.progress(int(msg["done"]), int(msg["total"]), time.monotonic())
+    elif kind == "done":
+        job.report, job.phase, job.state = msg["report"], "done", "done"
+    elif kind == "failed":
+        job.error, job.phase, job.state = str(msg["error"]), "failed", "failed"
 
 
-def _export_process(episodes_dir: str, out: str, kwargs: dict[str, Any], send: Any) -> None:
-    """The export process: export_seg with its progress and its result sent through `send`."""
+def export_process_main() -> None:
+    """The export process: export_seg with its arguments from stdin, its reports as JSON lines on stdout."""
     from obeyed_core.export.seg import export_seg
 
+    args = json.loads(sys.stdin.read())
+    out = sys.stdout
+    sys.stdout = sys.stderr  # anything else printed must not mix with the reports
     last = 0.0
+
+    def send(msg: dict[str, Any]) -> None:
+        out.write(json.dumps(msg) + "\n")
+        out.flush()
 
     def progress(done: int, total: int) -> None:
         nonlocal last
         now = time.monotonic()
         if now - last >= EXPORT_PROGRESS_EVERY_S or done >= total:
             last = now
-            send.send(("progress", done, total))
+            send({"kind": "progress", "done": done, "total": total})
 
     try:
-        report = export_seg(episodes_dir, out, progress=False, on_progress=progress, **kwargs)
-        send.send(("done", report.to_json()))
+        report = export_seg(args.pop("episodes_dir"), args.pop("out"), progress=False, on_progress=progress,
+                            views=tuple(args.pop("views")), **args)
+        send({"kind": "done", "report": _plain(report.to_json())})
     except Exception as e:
-        send.send(("failed", f"{type(e).__name__}: {e}"))
-    finally:
-        send.close()
+        send({"kind": "failed", "error": f"{type(e).__name__}: {e}"})
 
 
 # --- JSON of what the routes answer -------------------------------------------------------------------

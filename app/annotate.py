@@ -26,8 +26,12 @@ A body over MAX_BODY_BYTES is refused with 413 before it is parsed; a frame hold
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import struct
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -60,7 +64,10 @@ from obeyed_core.record import foxglove as fg
 from obeyed_core.record.reader import EpisodeReader
 from obeyed_core.types import VIEWS
 
-ASSETS = Path(__file__).resolve().parent.parent / "frontend_assets" / "annotate"
+ROOT = Path(__file__).resolve().parent.parent
+ASSETS = ROOT / "frontend_assets" / "annotate"
+#: Seconds between two progress reports of an export process (a report per frame-view would flood the pipe).
+EXPORT_PROGRESS_EVERY_S = 0.2
 _NAME = re.compile(r"^[A-Za-z0-9._-]{1,120}$")
 _MEDIA = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".svg": "image/svg+xml"}
 ViewName = Literal["base", "wrist"]
@@ -176,8 +183,12 @@ class JobOut(BaseModel):
     job: str
     out: str
     state: Literal["running", "done", "failed"]
+    phase: Literal["starting", "reading frames", "writing files", "done", "failed"]
     done: int
     total: int
+    elapsed_s: float
+    eta_s: float | None  # seconds left of the frame reading (None until a rate is known)
+    pid: int | None  # the export process (not the studio's: the export runs off its control loop)
     error: str
     report: dict[str, Any] | None
 
@@ -245,15 +256,35 @@ class _Job:
     id: str
     out: Path
     state: str = "running"  # running | done | failed
+    phase: str = "starting"  # starting | reading frames | writing files | done | failed
     done: int = 0
     total: int = 0
     error: str = ""
     report: dict[str, Any] | None = None
-    started: float = field(default_factory=time.time)
+    started: float = field(default_factory=time.monotonic)
+    first_progress: tuple[float, int] | None = None  # (time, done) of the first progress report
+    pid: int | None = None
+
+    def progress(self, done: int, total: int, now: float) -> None:
+        self.done, self.total = done, total
+        if self.first_progress is None:
+            self.first_progress = (now, done)
+        self.phase = "writing files" if total and done >= total else "reading frames"
+
+    def eta_s(self, now: float) -> float | None:
+        """Seconds left of the frame reading at the rate since the first report (the writing after it
+        has no count: the phase says when it runs)."""
+        if self.first_progress is None or self.phase != "reading frames":
+            return 0.0 if self.phase in ("writing files", "done") else None
+        t0, d0 = self.first_progress
+        rate = (self.done - d0) / max(now - t0, 1e-6)
+        return round((self.total - self.done) / rate, 1) if rate > 0 else None
 
     def json(self) -> dict[str, Any]:
-        return {"job": self.id, "out": str(self.out), "state": self.state, "done": self.done,
-                "total": self.total, "error": self.error, "report": self.report}
+        now = time.monotonic()
+        return {"job": self.id, "out": str(self.out), "state": self.state, "phase": self.phase,
+                "done": self.done, "total": self.total, "elapsed_s": round(now - self.started, 1),
+                "eta_s": self.eta_s(now), "pid": self.pid, "error": self.error, "report": self.report}
 
 
 class _Jobs:
@@ -491,20 +522,73 @@ def _export_routes(router: APIRouter, ctx: _Ctx) -> None:
 
 
 def _run_export(ctx: _Ctx, body: ExportBody, job: _Job) -> None:
+    """Run the export in its own process and follow its reports: the studio's control loop shares the GIL
+    with this server, so an export in a thread here slows the live sim and itself. A fresh interpreter
+    (not multiprocessing, which re-runs an unguarded main script) that reads its arguments from stdin and
+    writes one JSON line per report to stdout."""
+    args = {"episodes_dir": str(ctx.episodes_dir), "out": str(job.out), "fmt": body.format,
+            "val_fraction": body.val_fraction, "classes": body.classes, "reviewed_only": body.reviewed_only,
+            "views": list(body.views), "every_n": body.every_n, "overwrite": body.overwrite}
+    cmd = [sys.executable, "-c", "from app.annotate import export_process_main; export_process_main()"]
+    path = [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]  # the child imports this same `app`
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
+    try:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    except OSError as e:
+        job.error, job.phase, job.state = f"the export process did not start: {e}", "failed", "failed"
+        return
+    job.pid = proc.pid
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write(json.dumps(args))
+    proc.stdin.close()
+    for line in proc.stdout:
+        _apply_report(job, line)
+    code = proc.wait()
+    if job.state == "running":
+        job.error = f"the export process ended without a result (exit code {code})"
+        job.phase, job.state = "failed", "failed"
+
+
+def _apply_report(job: _Job, line: str) -> None:
+    try:
+        msg = json.loads(line)
+    except ValueError:
+        return  # not a report (a library printed to stdout)
+    kind = msg.get("kind") if isinstance(msg, dict) else None
+    if kind == "progress":
+        job.progress(int(msg["done"]), int(msg["total"]), time.monotonic())
+    elif kind == "done":
+        job.report, job.phase, job.state = msg["report"], "done", "done"
+    elif kind == "failed":
+        job.error, job.phase, job.state = str(msg["error"]), "failed", "failed"
+
+
+def export_process_main() -> None:
+    """The export process: export_seg with its arguments from stdin, its reports as JSON lines on stdout."""
     from obeyed_core.export.seg import export_seg
 
+    args = json.loads(sys.stdin.read())
+    out = sys.stdout
+    sys.stdout = sys.stderr  # anything else printed must not mix with the reports
+    last = 0.0
+
+    def send(msg: dict[str, Any]) -> None:
+        out.write(json.dumps(msg) + "\n")
+        out.flush()
+
     def progress(done: int, total: int) -> None:
-        job.done, job.total = done, total
+        nonlocal last
+        now = time.monotonic()
+        if now - last >= EXPORT_PROGRESS_EVERY_S or done >= total:
+            last = now
+            send({"kind": "progress", "done": done, "total": total})
 
     try:
-        report = export_seg(ctx.episodes_dir, job.out, fmt=body.format, val_fraction=body.val_fraction,
-                            classes=body.classes, reviewed_only=body.reviewed_only, views=tuple(body.views),
-                            progress=False, every_n=body.every_n, overwrite=body.overwrite,
-                            on_progress=progress)
-        job.report = report.to_json()
-        job.state = "done"
-    except Exception as e:  # reported to the page, which shows it
-        job.error, job.state = f"{type(e).__name__}: {e}", "failed"
+        report = export_seg(args.pop("episodes_dir"), args.pop("out"), progress=False, on_progress=progress,
+                            views=tuple(args.pop("views")), **args)
+        send({"kind": "done", "report": _plain(report.to_json())})
+    except Exception as e:
+        send({"kind": "failed", "error": f"{type(e).__name__}: {e}"})
 
 
 # --- JSON of what the routes answer -------------------------------------------------------------------

@@ -28,6 +28,7 @@ def cmd_studio(args: argparse.Namespace) -> int:
     run_studio(host=args.host, port=args.port, api_port=api_port, vlm=args.vlm, policy=args.policy,
                episodes_dir=Path(args.episodes), size=size, block=True,
                dataset=Path(args.dataset) if args.dataset else None,
+               eval_dir=Path(args.eval_dir) if args.eval_dir else None,
                access=access, insecure=args.insecure, token_generated=_generated(args))
     return 0
 
@@ -101,6 +102,9 @@ def register(commands: Commands) -> None:
     p.add_argument("--episodes", default="episodes", help="where every episode is recorded (MCAP)")
     p.add_argument("--dataset", default=None,
                    help="a LeRobot dataset folder (v2.1 / v3.0) or .mcap recording listed in the Rollouts tab")
+    p.add_argument("--eval-dir", default=None,
+                   help="folder of `obeyed eval paper` reports the Evaluation tab lists (default: `evaluations` "
+                        "beside --episodes)")
     p.add_argument("--size", default="360x270",
                    help="sim camera resolution WxH (360x270 keeps the live view at 10 Hz on 2 CPU cores)")
 

@@ -21,6 +21,23 @@ from obeyed_core.eval.report import list_reports, load_report
 NO_REPORT = "(no reports yet)"
 NO_FAILURE = "(no failures)"
 OpenEpisode = Callable[[Path, int], Any]
+#: The reports folder the studio lists by default: this folder's name beside the episodes folder.
+EVAL_DIR_NAME = "evaluations"
+
+
+def default_eval_dir(episodes_dir: Path) -> Path:
+    """`evaluations` beside the episodes folder, so `obeyed eval paper --out evaluations/NAME` shows up."""
+    return Path(episodes_dir).resolve().parent / EVAL_DIR_NAME
+
+
+def open_in_rollouts(rollouts: Any, path: Path, frame: int) -> None:
+    """Open `path` in the rollout browser (app.rollouts.RolloutBrowser) with its timeline at `frame`."""
+    rollouts.open(path)
+    frame = max(0, min(int(frame), int(rollouts.slider.max)))
+    if int(rollouts.slider.value) == frame:
+        rollouts.show(frame)
+    else:
+        rollouts.slider.value = frame  # the slider's callback draws the frame
 
 
 def sections_markdown(sections: list[dict]) -> str:
@@ -136,6 +153,7 @@ class EvaluationTab:
         else:
             try:
                 self.open_episode(path, frame)
+                self.failure_md.content += f"  \n*Opened in the Rollouts tab at frame {frame}.*"
             except Exception as e:  # a missing or broken recording: say so in the tab, keep the studio up
                 self.failure_md.content = f"**Cannot open** `{path}`: {type(e).__name__}: {e}"
         return path, frame

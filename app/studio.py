@@ -18,6 +18,7 @@ from typing import Any
 import uvicorn
 import viser
 
+from app.evaluation import EvaluationTab, default_eval_dir, open_in_rollouts
 from app.live import LiveView
 from app.rollouts import RolloutBrowser
 from app.scene3d import Scene3D
@@ -110,7 +111,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
                policy: str = "expert", episodes_dir: Path = Path("episodes"), size: tuple[int, int] = (360, 270),
                block: bool = True, scenario: ScenarioChoice | None = None,
                max_steps: int | None = None, dataset: Path | None = None, access: Access | None = None,
-               insecure: bool = False, token_generated: bool = False) -> Studio:
+               insecure: bool = False, token_generated: bool = False, eval_dir: Path | None = None) -> Studio:
     """Start the studio and print its URLs; with `block` wait for Ctrl-C (then stop), else return it running.
 
     Args:
@@ -124,6 +125,8 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
         dataset: a LeRobot dataset folder or .mcap recording whose episodes the Rollouts tab lists too.
         access: the web API's token and Host rules (default: from `host`, see app.security).
         insecure: allow a `host` beyond loopback although the viser port cannot check the token.
+        eval_dir: the folder whose `obeyed eval paper` reports the Evaluation tab lists (default
+            `evaluations` beside `episodes_dir`).
     """
     refusal = insecure_refusal(host, insecure)
     if refusal:
@@ -159,6 +162,8 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     live = LiveView(server, session, scene, tabs)
     rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset)
     session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
+    EvaluationTab(server, default_eval_dir(episodes_dir) if eval_dir is None else Path(eval_dir), tabs,
+                  open_episode=lambda path, frame: open_in_rollouts(rollouts, path, frame))
     shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
     with tabs.add_tab("Masks", viser.Icon.BRUSH):
         server.gui.add_markdown(

@@ -32,6 +32,10 @@ UNSEEN_CLEARANCE_TOP = 0.26
 MIN_POINTS = 150
 #: Wrist-view pixels of the target that make the wrist the better source (it looks straight down).
 WRIST_PREFERRED_POINTS = 1500
+#: A mask reaching this close (px) to the image border is cut off by it: its points are only part of the object.
+BORDER_PX = 2
+#: Estimate sources, worst first: one replaces the current estimate only when it is at least as good.
+SOURCE_RANK = {"wrist-clipped": 0, "base": 1, "wrist": 2}
 
 _LUT_TREE = cKDTree(TURBO_RGB.astype(np.float32))
 
@@ -60,6 +64,11 @@ def view_points(view: GroundedView, frame: CameraFrame, name: str, range_m: tupl
     mask = view.proposals.mask_of(marks)
     depth = decode_depth(view.image, mask, range_m)
     return backproject(depth, frame.K, frame.T_world_cam, mask=mask)
+
+
+def touches_border(mask: np.ndarray, margin: int = BORDER_PX) -> bool:
+    """Whether `mask` reaches the image border, i.e. the object may go on beyond the image."""
+    return bool(mask[:margin].any() or mask[-margin:].any() or mask[:, :margin].any() or mask[:, -margin:].any())
 
 
 @dataclass
@@ -91,6 +100,18 @@ def estimate_target(points: np.ndarray, source: str) -> TargetEstimate | None:
     minor = evecs[:, 0]  # smallest spread: the narrow side, across which the fingers close
     width = float(4.0 * math.sqrt(max(evals[0], 0.0)))
     return TargetEstimate(cx, cy, top, math.atan2(minor[1], minor[0]), width, source)
+
+
+def pick_estimate(wrist: np.ndarray, wrist_clipped: bool, base: np.ndarray) -> TargetEstimate | None:
+    """The target estimate from the better view: the wrist when it sees enough of the target and all of it.
+
+    A target cut off by the wrist image's border (a tall bottle beside the wrist camera at home) shows only
+    its lower part there: the top and centre of that part are centimetres off, so the base view is used
+    instead, and the cut-off wrist view only when the base view has too little (ranked below it).
+    """
+    if len(wrist) >= WRIST_PREFERRED_POINTS and not wrist_clipped:
+        return estimate_target(wrist, "wrist")
+    return estimate_target(base, "base") or estimate_target(wrist, "wrist-clipped" if wrist_clipped else "wrist")
 
 
 @dataclass
@@ -240,10 +261,9 @@ class GroundedGeometricPolicy:
     def _estimate(self, grounded: GroundedObservation, obs: Observation) -> TargetEstimate | None:
         target = grounded.names[0]
         wrist = self._points(grounded, obs, "wrist", target)
-        if len(wrist) >= WRIST_PREFERRED_POINTS:
-            return estimate_target(wrist, "wrist")
-        base = self._points(grounded, obs, "base", target)
-        return estimate_target(base, "base") or estimate_target(wrist, "wrist")
+        view = grounded.view("wrist")
+        clipped = touches_border(view.proposals.mask_of(view.selection.marks.get(target, [])))
+        return pick_estimate(wrist, clipped, self._points(grounded, obs, "base", target))
 
     def _bin_xy(self, grounded: GroundedObservation, obs: Observation) -> tuple[float, float] | None:
         names = grounded.names[1:]
@@ -264,7 +284,7 @@ class GroundedGeometricPolicy:
         phase = self.phase
         if phase in ("start", "approach", "descend", "regrasp"):
             est = self._estimate(grounded, obs)
-            if est is not None and (est.source == "wrist" or w.estimate.source == "base"):
+            if est is not None and SOURCE_RANK[est.source] >= SOURCE_RANK[w.estimate.source]:
                 w.estimate = est
         pts = self._points(grounded, obs, "base", w.target)
         if len(pts) >= 30:

@@ -8,7 +8,14 @@ import pytest
 from obeyed_core.episode.runner import EpisodeRunner
 from obeyed_core.geometry.colorize import colorize_depth
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
-from obeyed_core.policy.geometric import GroundedGeometricPolicy, decode_depth, estimate_target
+from obeyed_core.policy.base import EpisodeContext
+from obeyed_core.policy.geometric import (
+    GroundedGeometricPolicy,
+    decode_depth,
+    estimate_target,
+    pick_estimate,
+    touches_border,
+)
 from obeyed_core.sim.scenarios import sample_scenario
 
 
@@ -32,6 +39,55 @@ def test_estimate_target_finds_centre_top_and_narrow_axis() -> None:
     assert abs(est.x - 0.6) < 0.005 and abs(est.y + 0.1) < 0.005 and abs(est.top - 0.12) < 0.005
     assert abs(abs(np.cos(est.yaw)) - 1.0) < 0.02  # closing axis along x
     assert estimate_target(pts[:10], "test") is None  # too few points to trust
+
+
+def _bottle(rng: np.random.Generator, n: int, top: float) -> np.ndarray:
+    """Surface points of a 6.5 cm round bottle at (0.68, 0.19) from the table up to `top`."""
+    a = rng.uniform(0, 2 * np.pi, n)
+    return np.column_stack([0.68 + 0.0325 * np.cos(a), 0.19 + 0.0325 * np.sin(a), rng.uniform(0.0, top, n)])
+
+
+def test_a_target_cut_off_by_the_wrist_image_border_is_estimated_from_the_base_view() -> None:
+    rng = np.random.default_rng(2)
+    base = _bottle(rng, 600, 0.28)  # the whole 28 cm bottle, seen from the base camera
+    lower = _bottle(rng, 1600, 0.107)  # its lower part: the rest is beyond the wrist image's border
+    est = pick_estimate(lower, True, base)
+    assert est is not None and est.source == "base" and abs(est.top - 0.28) < 0.01
+    whole = pick_estimate(_bottle(rng, 1600, 0.28), False, base)
+    assert whole is not None and whole.source == "wrist"  # in view entirely: the wrist's closer look wins
+    fallback = pick_estimate(lower, True, base[:10])
+    assert fallback is not None and fallback.source == "wrist-clipped"  # ranked below a base estimate
+
+
+def test_touches_border_sees_masks_at_any_edge_only() -> None:
+    m = np.zeros((20, 30), bool)
+    m[5:10, 5:10] = True
+    assert not touches_border(m)
+    for edge in (np.s_[0, 3], np.s_[19, 3], np.s_[3, 0], np.s_[3, 29]):
+        e = m.copy()
+        e[edge] = True
+        assert touches_border(e)
+
+
+@pytest.mark.sim
+def test_first_estimate_of_a_tall_bottle_cut_off_in_the_wrist_view_has_its_real_top(sim_world) -> None:  # noqa: ANN001
+    # distractors k=7 seed 10: the wrist camera at home sees only the green oil bottle's lower 11 cm (its
+    # 28 cm top is beyond the image's left edge); taking that for the object put the grasp 17 cm too low.
+    scenario = sample_scenario("distractors", k=7, seed=10)
+    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
+                                  config=GrounderConfig(crossview="geometric"))
+    try:
+        sim_world.reset(scenario)
+        obs = sim_world.observe(scenario.instruction)
+        policy = GroundedGeometricPolicy()
+        policy.reset(EpisodeContext(scenario.instruction, 10.0, {}, None))
+        policy.act(grounder.start(scenario.instruction, obs), obs)
+    finally:
+        grounder.close()
+    T = sim_world.object_pose(scenario.target)
+    top = float(T[2, 3]) + sim_world.object_spec(scenario.target).height
+    assert abs(policy.info["top"] - top) < 0.01, policy.info
+    assert np.hypot(*(np.array(policy.info["target_xy"]) - T[:2, 3])) < 0.02, policy.info
 
 
 def _run(world, scenario, max_steps: int):  # noqa: ANN001, ANN202

@@ -317,10 +317,7 @@ class RolloutBrowser:
     def open_at(self, episode: str, frame: int) -> OpenEpisode:
         """Open `episode` (a file in the episodes folder, or a path to an .mcap) at `frame` (the replay URL)."""
         path = resolve_episode(self.episodes_dir, episode)
-        label = self.label_of(path.name)
         with self._lock:
-            if label is not None and self.episode_dd.value != label:
-                self.episode_dd.value = label  # its callback opens it
             if self.current is None or self.current.path != path:
                 self.open(path)
             assert self.current is not None

@@ -82,7 +82,8 @@ def test_status_panel_names_the_sim_oracle_and_the_gate(ui: Any) -> None:
 def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_context: Any, artifacts: Path) -> None:
     """The camera views come first: at 1600 x 1000 each is at least 560 px wide, both the same size, with
     the 3D view beside them (the user's review found a 201 px base view)."""
-    pg = browser_context.new_page(viewport={"width": 1600, "height": 1000})
+    pg = browser_context.new_page()  # a persistent context takes the size per page, not at new_page
+    pg.set_viewport_size({"width": 1600, "height": 1000})
     try:
         pg.goto(studio.url)
         pg.wait_for_function("document.querySelectorAll('img[src^=\"blob:\"]').length >= 2", timeout=60_000)

@@ -151,6 +151,19 @@ def capsule_mask(
     return out > 0
 
 
+def capsule_distance(points: np.ndarray, capsules: Sequence[Capsule]) -> np.ndarray:
+    """Distance (m) from each of N x 3 world points to the nearest capsule surface (negative inside one)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    best = np.full(len(pts), np.inf)
+    for p0, p1, r in capsules:
+        a, b = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+        ab = b - a
+        t = np.clip((pts - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) - float(r)
+        np.minimum(best, d, out=best)
+    return best
+
+
 def _ur10e_capsules(q6: np.ndarray, gripper: float) -> Sequence[Capsule]:
     """The sim UR10e + 2F-85 capsules; the gripper command maps to finger travel (0 open .. stroke closed)."""
     try:
@@ -166,13 +179,19 @@ def _ur10e_capsules(q6: np.ndarray, gripper: float) -> Sequence[Capsule]:
 class TabletopSegmenter:
     """Plane + connected components on RGB-D, robot from joint angles. No weights; needs metric depth.
 
+    The robot is told apart in 3D, not in the image: a pixel is the robot when its back-projected point lies
+    within `robot_margin` of one of the arm's or gripper's capsules (posed by the joint angles). An object
+    the gripper holds, or one the arm passes over, shares image area with the capsules' projection but not
+    their volume, so it stays an object of its own.
+
     Args:
         min_height: metres above the table for a pixel to count as an object (1 cm).
         max_height: metres above the table beyond which points are ignored (walls, people).
         depth_jump: relative depth jump between neighbours that separates two surfaces (2 % of depth).
         min_area: smallest component kept, pixels.
-        robot_overlap: share of a component inside the projected robot capsules that makes it the robot.
-        robot_margin: metres added to every capsule radius (the capsules are an approximation).
+        robot_margin: metres from a capsule surface within which a point is the robot.
+        robot_search: metres added to every capsule radius for the image region where robot points are
+            looked for (only those pixels are back-projected and measured).
         capsules: (q6, gripper command 0..1) -> capsules; default `obeyed_core.sim.ur10e.link_capsules`.
     """
 
@@ -184,8 +203,8 @@ class TabletopSegmenter:
     ransac_iters: int = 200
     plane_stride: int = 4
     plane_points: int = 4000
-    robot_overlap: float = 0.5
     robot_margin: float = 0.01
+    robot_search: float = 0.03
     capsules: CapsuleFn | None = None
     seed: int = 0
     name: str = "tabletop"
@@ -197,25 +216,36 @@ class TabletopSegmenter:
         depth = np.asarray(frame.depth, np.float64)
         h, w = depth.shape
         valid = np.isfinite(depth) & (depth > 0)
-        if valid.sum() < 100:
+        height = self._height_above_table(frame, depth, valid) if valid.sum() >= 100 else None
+        if height is None:
             return Proposals.empty(h, w)
+        above = valid & (height > self.min_height) & (height < self.max_height)
+        robot = self._robot_pixels(frame, depth, valid, q) & above
+        objects = above & ~robot
+        objects = cv2.morphologyEx(objects.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        labels = self._components(objects, depth, valid)
+        return self._proposals(labels, robot)
+
+    def _height_above_table(self, frame: CameraFrame, depth: np.ndarray, valid: np.ndarray) -> np.ndarray | None:
+        """Height (m) of every pixel above the RANSAC table plane; None when no horizontal plane is in view."""
+        h, w = depth.shape
         T = np.asarray(frame.T_world_cam, np.float64)
         s = self.plane_stride
         rng = np.random.default_rng(self.seed)
         grid = np.zeros((h, w), bool)
         grid[::s, ::s] = True
-        sample = backproject(depth, frame.K, T, grid)
+        sample = backproject(depth, frame.K, T, grid & valid)
         if len(sample) > self.plane_points:
             sample = sample[rng.choice(len(sample), self.plane_points, replace=False)]
+        self.last_plane = None
         if len(sample) < 3:
-            return Proposals.empty(h, w)
+            return None
         try:
             plane = fit_plane_ransac(
                 sample, iters=self.ransac_iters, tol=self.plane_tol, up=np.array([0.0, 0.0, 1.0]), rng=rng
             )
         except ValueError:  # no horizontal surface in view (e.g. the wrist camera against a wall): no table
-            self.last_plane = None
-            return Proposals.empty(h, w)
+            return None
         normal, offset = plane.normal, plane.offset
         if normal @ T[:3, 3] + offset < 0:  # orient towards the camera: "above" is the camera's side
             normal, offset = -normal, -offset
@@ -226,45 +256,50 @@ class TabletopSegmenter:
         K = np.asarray(frame.K, np.float64)
         rx = (np.arange(w) - K[0, 2]) / K[0, 0]
         ry = (np.arange(h) - K[1, 2]) / K[1, 1]
-        height = depth * (n_cam[0] * rx[None, :] + n_cam[1] * ry[:, None] + n_cam[2]) + (
+        out: np.ndarray = depth * (n_cam[0] * rx[None, :] + n_cam[1] * ry[:, None] + n_cam[2]) + (
             normal @ T[:3, 3] + offset
         )
-        above = valid & (height > self.min_height) & (height < self.max_height)
-        above = cv2.morphologyEx(above.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+        return out
 
+    def _robot_pixels(
+        self, frame: CameraFrame, depth: np.ndarray, valid: np.ndarray, q: np.ndarray | None
+    ) -> np.ndarray:
+        """Pixels whose 3D point is within `robot_margin` of the robot's capsules (none without `q`).
+
+        Points are measured on every second row and column of the capsules' image region (each stands for
+        its 2 x 2 block): the robot's outline moves by at most a pixel, the cost drops four-fold.
+        """
+        h, w = depth.shape
+        if q is None:
+            return np.zeros((h, w), bool)
+        qa = np.asarray(q, np.float64).ravel()
+        T = np.asarray(frame.T_world_cam, np.float64)
+        grid = np.zeros((h, w), bool)
+        grid[::2, ::2] = True
+        # The gripper state is a command: "closed" says the fingers were driven shut, not where they stopped,
+        # and closed on an object they stop at its sides. The open fingers lie outside anything held, and
+        # fingers closed on an object are within the margin of them, so the open pose is the one measured.
+        caps = [(p0, p1, float(r)) for p0, p1, r in (self.capsules or _ur10e_capsules)(qa[:6], 0.0)]
+        search = capsule_mask([(p0, p1, float(r) + self.robot_search) for p0, p1, r in caps], frame.K, T, w, h)
+        search &= valid & grid
+        near = np.zeros((h, w), bool)
+        if search.any():
+            near[search] = capsule_distance(backproject(depth, frame.K, T, search), caps) < self.robot_margin
+        near = np.repeat(np.repeat(near[::2, ::2], 2, axis=0), 2, axis=1)[:h, :w]
+        return near & valid
+
+    def _components(self, objects: np.ndarray, depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Labels of the object pixels: 4-connected pieces cut along depth discontinuities."""
         edges = _discontinuity_edges(depth, valid, self.depth_jump)
-        core = (above & ~edges).view(np.uint8)
+        core = (objects & ~edges).view(np.uint8)
         _, labels = cv2.connectedComponents(core, connectivity=4, ltype=cv2.CV_32S)
-        labels = _regrow(labels, above & edges, np.where(valid, depth, 0.0), self.depth_jump)
-        n_lab = int(labels.max()) + 1
-        areas = np.bincount(labels.ravel(), minlength=n_lab)
+        return _regrow(labels, objects & edges, np.where(valid, depth, 0.0), self.depth_jump)
 
-        robot_px = np.zeros((h, w), bool)
-        if q is not None:
-            qa = np.asarray(q, np.float64).ravel()
-            gripper = float(qa[6]) if len(qa) >= 7 else 0.0  # q[6]: 1 = closed (types.Observation)
-            caps = (self.capsules or _ur10e_capsules)(qa[:6], gripper)
-            caps = [(p0, p1, float(r) + self.robot_margin) for p0, p1, r in caps]
-            robot_px = capsule_mask(caps, frame.K, T, w, h)
-        covered = (
-            np.bincount(labels[robot_px].ravel(), minlength=n_lab) if robot_px.any() else np.zeros(n_lab)
-        )
-
-        masks: list[np.ndarray] = []
-        robot = np.zeros((h, w), bool)
-        for k in range(1, n_lab):
-            if areas[k] < self.min_area:
-                continue
-            comp = labels == k
-            if covered[k] >= self.robot_overlap * areas[k]:
-                robot |= comp
-                continue
-            if covered[k] > 0:  # an object touching the gripper: the robot's pixels are not the object's
-                robot |= comp & robot_px
-                comp &= ~robot_px
-                if comp.sum() < self.min_area:
-                    continue
-            masks.append(comp)
+    def _proposals(self, labels: np.ndarray, robot: np.ndarray) -> Proposals:
+        """Every component of at least `min_area` pixels as an object; the robot pixels as one proposal, last."""
+        h, w = labels.shape
+        areas = np.bincount(labels.ravel())
+        masks = [labels == k for k in range(1, len(areas)) if areas[k] >= self.min_area]
         classes: list[ProposalClass] = ["object"] * len(masks)
         labels_out: list[str | None] = [None] * len(masks)
         if robot.sum() >= self.min_area:

@@ -219,7 +219,9 @@ def test_tabletop_uses_the_sim_ur10e_capsules_by_default(
     p = TabletopSegmenter().segment(scene[0], q)
     assert p.classes[-1] == "robot_arm"
     np.testing.assert_array_equal(calls[0][0], q[:6])
-    assert calls[0][1] == pytest.approx(ur10e.FINGER_STROKE)  # q[6] = 1 (closed) -> full finger travel
+    # q[6] = 1 only says "commanded closed", not where the fingers stopped (on a held object's sides): the
+    # open fingers, outside anything held, are what is measured against
+    assert calls[0][1] == 0.0
 
 
 def test_tabletop_needs_depth_and_plane_fit_rejects_degenerate_input() -> None:

@@ -45,6 +45,7 @@ CLOUD_EVERY = 2  # 3D updates between point-cloud updates
 STATUS_PERIOD_S = 0.5  # status text refresh
 THUMB_EVERY = 4  # 3D updates between frustum thumbnails
 POLICY_CHOICES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
+SEGMENTER_CHOICES = ("sim", "tabletop", "yolo:PATH")
 
 
 def instruction_choices(objects: list[str]) -> list[str]:
@@ -160,6 +161,8 @@ class LiveView:
         def _(e: viser.GuiEvent) -> None:
             self._guard(e.client, lambda: s.reset_scenario(self.scenario_choice()))
 
+        self._build_segmenter_controls()
+
         gui.add_markdown("**Instruction** (free text; the paper's templates below fill it)")
         self.instruction = gui.add_text("Instruction", s.instruction)
         self.template = gui.add_dropdown("Templates", ["(pick a template)"], initial_value="(pick a template)")
@@ -173,6 +176,28 @@ class LiveView:
         @ground.on_click
         def _(e: viser.GuiEvent) -> None:
             self._guard(e.client, lambda: s.ground_now(self.instruction.value))
+
+    def _build_segmenter_controls(self) -> None:
+        """Which segmenter proposes the objects, for the live view and every episode recorded from now on."""
+        gui, s = self.server.gui, self.session
+        current = s.segmenter_spec or "sim"
+        self.segmenter_dd = gui.add_dropdown(
+            "Segmenter", SEGMENTER_CHOICES,
+            initial_value=current if current in SEGMENTER_CHOICES else "yolo:PATH",
+            hint="sim = ground truth; tabletop = RGB-D plane + clusters (no weights); yolo:PATH = YOLO-seg weights")
+        self.segmenter_text = gui.add_text("Segmenter spec", current, hint="sim, tabletop, or yolo:PATH.pt")
+        use = gui.add_button("Use segmenter", icon=viser.Icon.SHAPE)
+
+        @self.segmenter_dd.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            self.segmenter_text.value = self.segmenter_dd.value
+
+        @use.on_click
+        def _(e: viser.GuiEvent) -> None:
+            spec = self.segmenter_text.value
+            self._guard(e.client, lambda: s.set_segmenter(spec))
+            if s.segmenter_spec == spec.strip():
+                self._notify(e.client, "Segmenter", f"grounding with {spec.strip()} now", color="green")
 
     def scenario_choice(self) -> ScenarioChoice:
         bg = self.background.value

@@ -65,7 +65,8 @@ def episode_markdown(path: Path, ep: EpisodeReader) -> str:
         f"**Scenario:** {m.protocol or m.scenario.get('protocol', '?')} k={m.k if m.k is not None else '?'} "
         f"bg={m.background or '?'} seed={m.seed if m.seed is not None else '?'}  ",
         f"**Target:** {m.target or '-'}  ",
-        f"**Policy:** {m.policy or '?'} ({m.controller}) | **VLM:** {m.vlm or '?'} | {m.control_hz:g} Hz  ",
+        f"**Policy:** {m.policy or '?'} ({m.controller}) | **VLM:** {m.vlm or '?'} | "
+        f"**Segmenter:** {m.segmenter or '?'} | {m.control_hz:g} Hz  ",
         f"**Outcome:** {outcome}  ",
         f"**Frames:** {len(ep)} over {ep.duration_s:.1f} s  ",
     ]

@@ -38,6 +38,7 @@ from obeyed_core.episode.meta import EpisodeMeta, Outcome
 from obeyed_core.episode.runner import EpisodeRunner, build_policy
 from obeyed_core.policy.base import Policy
 from obeyed_core.record.episodes import EpisodeRecording
+from obeyed_core.segment import make_segmenter
 from obeyed_core.sim import layout
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.types import GroundedObservation, Observation
@@ -142,6 +143,7 @@ class LiveSession:
         self.teleop = TeleopController()
         self.status = LiveStatus(vlm=str(getattr(grounder, "vlm_label", "")))
         self.policy_spec = policy
+        self.segmenter_spec = str(getattr(getattr(grounder, "segmenter", None), "name", ""))
         self.policy: Policy | None = None
         self.scenario: Scenario | None = None
         self.choice = ScenarioChoice()
@@ -406,7 +408,8 @@ class LiveSession:
         policy: Policy = self.policy if kind == "policy" else TeleopPolicy(self.teleop)
         size = (int(self.obs.base.width), int(self.obs.base.height)) if self.obs is not None else None
         meta = EpisodeMeta.for_scenario(sc, instruction=self.instruction, policy=policy.name, controller=kind,
-                                        vlm=self.status.vlm, source="obeyed studio", control_hz=layout.CONTROL_HZ,
+                                        vlm=self.status.vlm, segmenter=self.segmenter_spec,
+                                        source="obeyed studio", control_hz=layout.CONTROL_HZ,
                                         max_steps=self.max_steps, image_size=size)
         recording = EpisodeRecording(self._episode_path(policy.name), meta)
         self.runner = EpisodeRunner(self.world, sc, policy, grounding=self.grounder, recording=recording,
@@ -539,6 +542,29 @@ class LiveSession:
             self.policy, self.policy_spec = policy, spec
             self.status.policy = policy.name
             return policy.name
+        return self.call(fn)
+
+    def set_segmenter(self, spec: str) -> str:
+        """Ground with the segmenter `spec` ("sim", "tabletop", "yolo:PATH") from now on, live and in recordings.
+
+        The segmenter is built here, on the caller's thread (loading YOLO weights takes seconds and must not
+        stall the control loop); a bad spec raises before anything changes, so the old segmenter stays. The
+        grounder is then rebuilt around it on the worker, between ticks: a running episode ends first (one
+        recording, one segmenter) and the current scene is grounded again with the new proposals.
+        """
+        spec = spec.strip()
+        segmenter = make_segmenter(spec)
+        grounder = type(self.grounder)(segmenter=segmenter, vlm=self.grounder.vlm, depth=self.grounder.depth,
+                                       config=self.grounder.config)
+
+        def fn() -> str:
+            self._finish_episode("segmenter changed")
+            self.mode = "paused"
+            old, self.grounder, self.segmenter_spec = self.grounder, grounder, spec
+            old.close()
+            self._ground()
+            self._publish()
+            return spec
         return self.call(fn)
 
     def run(self) -> None:

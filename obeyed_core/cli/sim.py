@@ -50,7 +50,9 @@ def cmd_sim_demo(args: argparse.Namespace) -> int:
             recording = None
             if args.record:
                 recording = EpisodeRecording.for_scenario(Path(args.record), scenario, policy=args.policy, index=i,
-                                                          vlm=args.vlm if grounder else "", source="obeyed sim demo",
+                                                          vlm=args.vlm if grounder else "",
+                                                          segmenter=args.segmenter if grounder else "",
+                                                          source="obeyed sim demo",
                                                           max_steps=args.max_steps)
             runner = EpisodeRunner(world, scenario, policy, grounding=grounder, recording=recording,
                                    max_steps=args.max_steps)

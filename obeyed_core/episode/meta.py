@@ -35,6 +35,8 @@ class EpisodeMeta:
         control_hz: steps per second of the recording (old files: `fps`).
         max_steps: the step limit the episode ran under (0: unknown).
         image_size: [width, height] of the camera images, when known.
+        segmenter: the spec of the segmenter whose proposals the episode was grounded with ("sim",
+            "tabletop", "yolo:PATH"); "" when nothing was grounded or the recording predates the field.
     """
 
     protocol: str = ""
@@ -46,6 +48,7 @@ class EpisodeMeta:
     policy: str = ""
     controller: str = "policy"
     vlm: str = ""
+    segmenter: str = ""
     source: str = ""
     control_hz: float = DEFAULT_CONTROL_HZ
     max_steps: int = 0
@@ -79,7 +82,8 @@ class EpisodeMeta:
             instruction=str(known.get("instruction") or ""),
             target=str(known["target"]) if known.get("target") is not None else None,
             policy=str(known.get("policy") or ""), controller=str(known.get("controller") or "policy"),
-            vlm=str(known.get("vlm") or ""), source=str(known.get("source") or ""),
+            vlm=str(known.get("vlm") or ""), segmenter=str(known.get("segmenter") or ""),
+            source=str(known.get("source") or ""),
             control_hz=float(hz) if isinstance(hz, int | float) and hz > 0 else DEFAULT_CONTROL_HZ,
             max_steps=_opt_int(known.get("max_steps")) or 0,
             image_size=(int(size[0]), int(size[1])) if isinstance(size, list | tuple) and len(size) == 2 else None,

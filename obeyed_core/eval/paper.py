@@ -192,9 +192,9 @@ def _recording(path: Path, scenario: Any, cell: Cell, *, policy: str, max_steps:
     from obeyed_core.episode.meta import EpisodeMeta
     from obeyed_core.record.episodes import EpisodeRecording
 
-    meta = EpisodeMeta.for_scenario(scenario, policy=policy, vlm=cell.vlm, source="obeyed eval paper",
-                                    max_steps=max_steps,
-                                    extra={"cell": cell.slug, "mode": cell.mode, "segmenter": cell.segmenter})
+    meta = EpisodeMeta.for_scenario(scenario, policy=policy, vlm=cell.vlm, segmenter=cell.segmenter,
+                                    source="obeyed eval paper", max_steps=max_steps,
+                                    extra={"cell": cell.slug, "mode": cell.mode})
     return EpisodeRecording(path, meta)
 
 

@@ -166,6 +166,27 @@ def test_published_snapshots_are_frozen_and_own_their_status(session: LiveSessio
     assert snap.status is not session.status and snap.status.rates_hz is not session.status.rates_hz
 
 
+def test_the_operator_picks_the_segmenter_and_recordings_name_it(session: LiveSession) -> None:
+    before = session.grounder
+    assert session.segmenter_spec == "sim"
+    with pytest.raises(FileNotFoundError, match="no such weights file"):
+        session.set_segmenter("yolo:/nowhere/best.pt")
+    assert session.grounder is before and session.segmenter_spec == "sim"  # the old segmenter kept
+    try:
+        assert session.set_segmenter("tabletop") == "tabletop"
+        assert session.grounder is not before and session.grounder.segmenter.name == "tabletop"
+        assert session.grounder.vlm is before.vlm  # only the segmenter changed
+        session.step_once()
+        _ticks(session, 2)
+        session.reset()  # ends the episode the step started
+        rows = sorted(list_episodes(session.episodes_dir), key=lambda r: r.path.stat().st_mtime)
+        with EpisodeReader(Path(rows[-1].path)) as ep:
+            assert ep.meta["segmenter"] == "tabletop"
+    finally:
+        session.set_segmenter("sim")
+    assert session.grounder.segmenter.name == "sim"
+
+
 def test_stop_fails_pending_calls_instead_of_leaving_them_waiting(session: LiveSession, sim_world: SimWorld,
                                                                   tmp_path: Path) -> None:
     import threading

@@ -73,3 +73,11 @@ def test_the_typed_records_are_what_a_new_recording_stores(tmp_path: Path) -> No
         assert EpisodeMeta.from_dict(ep.meta) == EpisodeMeta.from_dict(meta.to_dict() | {
             "format": ep.meta["format"], "start_time_ns": ep.meta["start_time_ns"]})
         assert Outcome.from_dict(ep.outcome).ended_by == "policy done"
+
+
+def test_meta_names_the_segmenter_and_old_recordings_read_as_unknown() -> None:
+    m = EpisodeMeta(protocol="distractors", k=4, policy="expert", segmenter="tabletop")
+    assert m.to_dict()["segmenter"] == "tabletop"
+    assert EpisodeMeta.from_dict(m.to_dict()).segmenter == "tabletop"
+    old = EpisodeMeta.from_dict({"protocol": "distractors", "k": 4, "policy": "expert"})
+    assert old.segmenter == "" and "segmenter" not in old.extra

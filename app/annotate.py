@@ -44,6 +44,7 @@ from fastapi.routing import APIRoute
 from mcap.exceptions import McapError
 from pydantic import BaseModel, BeforeValidator, Field, StrictBool
 
+from app.annotate_suggest import suggest_routes
 from obeyed_core.annotate.propagate import propagate
 from obeyed_core.annotate.store import (
     AnnotationStore,
@@ -338,6 +339,7 @@ def create_annotation_router(episodes_dir: Path, *, exports_dir: Path | None = N
     _page_routes(router)
     _episode_routes(router, ctx, episode_dep, frame_dep)
     _save_routes(router, frame_dep)
+    suggest_routes(router, frame_dep, _frame_json, _responses)  # POST .../frames/{i}/{view}/suggest
     _export_routes(router, ctx)
     return router
 

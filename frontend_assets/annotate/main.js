@@ -10,10 +10,11 @@ import { banner, drawTimeline, flash, hideBanner, installTimeline, renderList, r
   setBrush, setTool } from "./panels.js";
 import { decodeRle, encodeRle } from "./rle.js";
 import { $, S, hooks } from "./state.js";
+import { renderSuggest, showEpisodeSegmenter, suggest } from "./suggest-ui.js";
 import { draw, fit, imageToClient, installPointer, requestCompose, resize, zoomCenter } from "./viewport.js";
 
 // After any change of instances or selection: redraw, relist, update the status pill.
-hooks.changed = () => { requestCompose(); renderList(); renderSelected(); renderStatus(); };
+hooks.changed = () => { requestCompose(); renderList(); renderSelected(); renderStatus(); renderSuggest(); };
 hooks.flash = (text, kind) => flash(text, kind);
 hooks.draw = draw;
 hooks.compose = requestCompose;
@@ -66,11 +67,14 @@ function wireControls() {
   on("propagate", "click", propagate);
   on("banner-close", "click", hideBanner);
   on("export", "click", startExport);
+  on("suggest", "click", () => suggest(loadFrame, refreshEpisode));
+  on("suggest-segmenter", "input", () => { $("suggest-segmenter").dataset.touched = "1"; });
   on("episode", "change", async () => {
     if (!confirmDiscard()) { $("episode").value = S.episode; return; }
     S.episode = $("episode").value;
     S.savedRef = S.instances.slice();
     await refreshEpisode();
+    showEpisodeSegmenter();
     await loadFrame(0, S.epInfo.views[S.view] ? S.view : Object.keys(S.epInfo.views)[0] || "base");
   });
 }
@@ -114,6 +118,7 @@ async function init() {
     S.episode = S.episodes.some((e) => e.name === want) ? want : S.episodes[0].name;
     $("episode").value = S.episode;
     await refreshEpisode();
+    showEpisodeSegmenter();
     const view = q.get("view") && S.epInfo.views[q.get("view")] ? q.get("view") : (S.epInfo.views.base ? "base" : "wrist");
     const frame = Math.min(S.nframes - 1, Math.max(0, parseInt(q.get("frame") || "0", 10) || 0));
     await loadFrame(frame, view);

@@ -83,7 +83,8 @@ export function renderStatus() {
   const dirty = isDirty();
   let txt = `r${S.baseRevision} · `;
   if (S.source === "correction") {
-    txt += S.reviewed ? "reviewed ✓" : S.recordSource === "propagated" ? "propagated suggestion" : "edited, not reviewed";
+    txt += S.reviewed ? "reviewed ✓" : S.recordSource === "propagated" ? "propagated suggestion"
+      : S.recordSource === "suggested" ? "segmenter suggestion" : "edited, not reviewed";
   } else {
     txt += SOURCE_TEXT[S.source] || S.source;
   }
@@ -146,7 +147,7 @@ export function drawTimeline() {
     let col = "#3a404c";
     if (st) {
       if (st.reviewed) { col = "#2ea764"; reviewed++; }
-      else if (st.source === "propagated") { col = "#d29922"; suggested++; }
+      else if (st.source === "propagated" || st.source === "suggested") { col = "#d29922"; suggested++; }
       else { col = "#58a6ff"; edited++; }
     }
     c.fillStyle = col;

@@ -78,7 +78,7 @@ class _Segmenters:
                 return hit
         try:
             seg = make_segmenter(spec)  # outside the lock: loading weights must not block other specs
-        except (ValueError, OSError, ImportError, RuntimeError) as e:
+        except Exception as e:  # noqa: BLE001 - any file the spec names may fail to load: the operator's input
             raise HTTPException(400, f"segmenter {spec!r}: {e}") from e
         with self._lock:
             item = self._items.setdefault(spec, (seg, threading.Lock()))

@@ -17,8 +17,9 @@ from obeyed_core.types import CameraFrame, Observation, SegInfo
 
 H, W = 60, 80
 K = np.array([[80.0, 0, W / 2], [0, 80.0, H / 2], [0, 0, 1]])
-#: A camera 1 m above the table looking straight down (camera z = world -z, camera x = world x).
-T_DOWN = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]])
+#: A camera 1 m above the table looking straight down (camera z = world -z, camera x = world x), 3 m from
+#: the robot's base: the recorded joint angles put the arm nowhere near the box.
+T_DOWN = np.array([[1.0, 0, 0, 3.0], [0, -1, 0, 3.0], [0, 0, -1, 1.0], [0, 0, 0, 1]])
 BOX = (slice(20, 40), slice(30, 55))  # rows, cols of a 10 cm box seen from above
 
 

@@ -4,7 +4,11 @@ ultralytics (AGPL-3.0) is the optional `yolo` extra and is imported only inside 
 
 Two presets. With a GPU: the paper's appendix "YOLO11-Seg Training Details" (YOLO11l-seg, 960 px, batch 16,
 AdamW, 5 epochs). Without one: YOLO11n-seg at 416 px, batch 8, 2 loader workers, 30 epochs, which a 2-core
-CPU trains in minutes per epoch on a few hundred images. Both use the paper's augmentation (MixUp 0.15,
+CPU trains in minutes per epoch on a few hundred images; there the images are cached in RAM and every batch
+is an optimizer step (nominal batch = batch, AdamW lr0 0.002). ultralytics' own nominal batch of 64 would
+accumulate 8 batches of 8 per step: ~5 steps per epoch on 300 images, too few for a model trained from
+random init in tens of epochs; lr0 0.002 is the AdamW rate ultralytics itself picks for short runs (its 0.01
+default is meant for SGD). Both use the paper's augmentation (MixUp 0.15,
 Copy-Paste 0.30, horizontal flip 0.5, rotation +-3 deg, scale +-15 %, shear 0.5). The paper starts from the
 pretrained `yolo11l-seg.pt`; nothing can be downloaded here, so the presets start from the architecture
 file (random init): pass a local checkpoint as `model` to fine-tune it instead.
@@ -42,20 +46,31 @@ PAPER_AUGMENTATION: dict[str, float] = {
 MissingExtraError = ExtraError  # the name callers used before the extras module
 
 
+#: ultralytics' `cache` values by our name: images decoded once and kept in RAM / as .npy files, or read each time.
+CACHE_MODES: dict[str, str | bool] = {"ram": "ram", "disk": "disk", "none": False}
+
+
 @dataclass(frozen=True)
 class TrainPreset:
+    """Defaults of `train_seg` for one kind of device. `nbs` None: the batch size (no gradient accumulation)."""
+
     model: str
     imgsz: int
     batch: int
     workers: int
     epochs: int
     optimizer: str = "AdamW"
+    lr0: float = 0.01  # ultralytics' default
+    nbs: int | None = 64  # ultralytics' default nominal batch size
+    cache: str = "none"
+    patience: int = 100  # ultralytics' default: epochs without a better val fitness before it stops
 
 
 #: The paper's settings, for a GPU.
 GPU_PRESET = TrainPreset("yolo11l-seg.yaml", imgsz=960, batch=16, workers=8, epochs=5)
 #: What a 2-core CPU machine trains in reasonable time.
-CPU_PRESET = TrainPreset("yolo11n-seg.yaml", imgsz=416, batch=8, workers=2, epochs=30)
+CPU_PRESET = TrainPreset("yolo11n-seg.yaml", imgsz=416, batch=8, workers=2, epochs=30, lr0=0.002, nbs=None,
+                         cache="ram")
 
 
 @dataclass
@@ -133,6 +148,50 @@ def _run_dir(project: Path, name: str, resume: bool) -> tuple[Path, Path | None]
     return save_dir, None
 
 
+@dataclass(frozen=True)
+class TrainSettings:
+    """What the caller chose; None takes the device's preset. Checked here, before anything is imported."""
+
+    epochs: int | None = None
+    imgsz: int | None = None
+    batch: int | None = None
+    workers: int | None = None
+    optimizer: str | None = None
+    hours: float | None = None
+    cache: str | None = None
+    patience: int | None = None
+    lr0: float | None = None
+    nbs: int | None = None
+
+    def __post_init__(self) -> None:
+        for key, low in (("epochs", 1), ("imgsz", 32), ("batch", 1), ("workers", 0), ("patience", 0), ("nbs", 1)):
+            v = getattr(self, key)
+            if v is not None and (not isinstance(v, int) or v < low):
+                raise ValueError(f"{key} {v!r}: must be an integer >= {low} (--{key.replace('_', '-')})")
+        for key in ("hours", "lr0"):
+            v = getattr(self, key)
+            if v is not None and not v > 0:
+                raise ValueError(f"{key} {v!r}: must be > 0 (--{key})")
+        if self.cache is not None and self.cache not in CACHE_MODES:
+            raise ValueError(f"cache {self.cache!r}: choose one of {', '.join(CACHE_MODES)} (--cache)")
+
+    def ultralytics_args(self, preset: TrainPreset) -> dict[str, Any]:
+        """ultralytics train arguments: these settings over `preset`."""
+
+        def pick(key: str) -> Any:
+            v = getattr(self, key)
+            return getattr(preset, key) if v is None else v
+
+        batch = int(pick("batch"))
+        nbs = self.nbs if self.nbs is not None else (preset.nbs or batch)
+        return {
+            "epochs": int(pick("epochs")), "imgsz": int(pick("imgsz")), "batch": batch,
+            "workers": int(pick("workers")), "optimizer": str(pick("optimizer")), "lr0": float(pick("lr0")),
+            "nbs": int(nbs), "cache": CACHE_MODES[str(pick("cache"))], "patience": int(pick("patience")),
+            **({"time": float(self.hours)} if self.hours else {}),
+        }  # fmt: skip
+
+
 def train_seg(
     data_yaml: str | Path,
     *,
@@ -147,6 +206,10 @@ def train_seg(
     name: str = "train",
     resume: bool = False,
     hours: float | None = None,
+    cache: str | None = None,
+    patience: int | None = None,
+    lr0: float | None = None,
+    nbs: int | None = None,
     augment: Mapping[str, float] | None = None,
     config_dir: str | Path | None = None,
     extra: Mapping[str, Any] | None = None,
@@ -158,12 +221,17 @@ def train_seg(
     Args:
         model: a model yaml (random init, no download) or a local .pt checkpoint to fine-tune.
         hours: a time budget; ultralytics then fits the epoch count to it (overrides `epochs`).
+        cache: "ram", "disk" or "none" (see CACHE_MODES).
+        patience: stop after this many epochs without a better val fitness (0: never stop early).
+        lr0, nbs: initial learning rate; nominal batch size that gradients are accumulated to.
         resume: continue the interrupted run in `project/name` from its last.pt (ultralytics' resume).
         augment: ultralytics augmentation arguments; default the paper's (PAPER_AUGMENTATION).
         config_dir: where ultralytics keeps settings and the font; default `<project>/.ultralytics`.
         extra: any other ultralytics train argument (e.g. {"amp": False, "plots": False, "patience": 0}).
         callbacks: ultralytics callbacks by event name (e.g. "on_fit_epoch_end").
     """
+    settings = TrainSettings(epochs=epochs, imgsz=imgsz, batch=batch, workers=workers, optimizer=optimizer,
+                             hours=hours, cache=cache, patience=patience, lr0=lr0, nbs=nbs)
     data = check_dataset(data_yaml)
     project = Path(project).resolve()
     save_dir, last = _run_dir(project, name, resume)
@@ -175,11 +243,8 @@ def train_seg(
     device = resolve_device(device)
     preset = preset_for(device)
     args: dict[str, Any] = {
-        "data": str(data["yaml"]), "epochs": int(epochs or preset.epochs), "imgsz": int(imgsz or preset.imgsz),
-        "batch": int(batch or preset.batch), "optimizer": optimizer or preset.optimizer, "device": device,
+        "data": str(data["yaml"]), **settings.ultralytics_args(preset), "device": device,
         "project": str(project), "name": name, "exist_ok": True,
-        "workers": int(preset.workers if workers is None else workers),
-        **({"time": float(hours)} if hours else {}),
         **dict(PAPER_AUGMENTATION if augment is None else augment), **dict(extra or {}),
     }  # fmt: skip
     source = str(last) if last is not None else (model or preset.model)
@@ -239,7 +304,8 @@ def _versions() -> dict[str, str]:
     return out
 
 
-MODEL_CARD_KEYS = ("model", "epochs", "imgsz", "batch", "optimizer", "device", "workers")
+MODEL_CARD_KEYS = ("model", "epochs", "imgsz", "batch", "optimizer", "lr0", "nbs", "cache", "patience", "device",
+                   "workers")
 
 
 def model_card(res: TrainResult, data: Mapping[str, Any], *, source: str, resumed: bool,

@@ -28,7 +28,8 @@ def cmd_train_seg(args: argparse.Namespace) -> int:
     try:
         res = train_seg(args.data, model=args.model, epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
                         workers=args.workers, optimizer=args.optimizer, device=args.device,
-                        project=args.project, name=args.name, resume=args.resume, hours=args.hours)
+                        project=args.project, name=args.name, resume=args.resume, hours=args.hours,
+                        cache=args.cache, patience=args.patience, lr0=args.lr0, nbs=args.nbs)
     except KeyboardInterrupt:
         print(f"obeyed: interrupted; continue with the same --project / --name and --resume "
               f"({args.project / args.name / 'weights' / 'last.pt'})", file=sys.stderr)
@@ -95,6 +96,14 @@ def register(commands: Commands) -> None:
                    help="time budget: ultralytics fits the epoch count to it (overrides --epochs)")
     p.add_argument("--workers", type=int, default=None, help="data loader workers (default 8 GPU, 2 CPU)")
     p.add_argument("--optimizer", default=None, help="default AdamW")
+    p.add_argument("--lr0", type=float, default=None, help="initial learning rate (default 0.01 GPU, 0.002 CPU)")
+    p.add_argument("--nbs", type=int, default=None,
+                   help="nominal batch size gradients are accumulated to (default 64 GPU; CPU: --batch, i.e. "
+                        "a step per batch)")
+    p.add_argument("--cache", choices=["ram", "disk", "none"], default=None,
+                   help="keep decoded images in RAM / on disk (default none GPU, ram CPU)")
+    p.add_argument("--patience", type=int, default=None,
+                   help="stop after this many epochs without a better val fitness (0: never; default 100)")
     p.add_argument("--device", default="auto", help="auto (first GPU, else cpu) | cpu | 0 | 0,1 ...")
     p.add_argument("--project", type=Path, default=Path("runs/seg"))
     p.add_argument("--name", default="train")

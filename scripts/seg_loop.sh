@@ -1,96 +1,123 @@
 #!/usr/bin/env bash
 # The correct -> export -> train -> deploy loop, closed and measured on this machine (CPU).
 #
-#   scripts/seg_loop.sh [STAGE...]      stages: record export train eval ground plot   (default: all, in order)
+#   scripts/seg_loop.sh [STAGE...]    default: record export train record_heldout eval ground plot table
 #
-# record : expert sim demos over the SEEN objects (k in {0,1,4,7}, backgrounds none/tablecloth/papers, seeds
-#          1000..1502) for training, and held-out sets: other seeds (9000..), UNSEEN objects (9100..) and
-#          shifted backgrounds (9200..), each at 320x240, 40 steps per episode, no grounding.
-# export : `obeyed export seg --format yolo` (every 4th frame, both views; train/val split by episode).
-# train  : `obeyed train seg` on CPU: YOLO11n-seg from the architecture file at 320 px, a time budget of
-#          $HOURS hours (ultralytics fits the epoch count to it).
-# eval   : class-agnostic and per-class mask mAP50 / mAP50-95 on each held-out export (ultralytics' val).
-# ground : `eval grounding` and `sim demo --policy grounded-geometric` at k = 4 (seeds 7000..), yolo:best.pt
-#          vs sim (stages ground_sim, ground_yolo), $EPISODES_K4 episodes each.
-# plot   : the training curve (docs/seg_loop_curve.png) from ultralytics' results.csv.
+# record         : 9 expert sim demos over the SEEN objects at 320x240, 40 steps, no grounding: k = 0 on a
+#                  tablecloth (seeds 1000..), k = 4 plain (1200..), k = 7 on a tablecloth (1500..), three each,
+#                  three recorders at a time.
+# export         : `obeyed export seg --format yolo`, every 2nd frame, both views; train / val split by episode.
+# train          : `obeyed train seg` on CPU under nice $TRAIN_NICE: YOLO11n-seg from the architecture file
+#                  (random init) at $IMGSZ px, batch 8 with a step per batch, AdamW lr0 0.002, images cached in
+#                  RAM, the paper's augmentation, a $HOURS h time budget (ultralytics fits the epochs to it).
+# record_heldout : the held-out sets $HELD_OUT: seen = other seeds (9000..) of the seen objects at k=4,
+#                  unseen = the UNSEEN objects (9100..), background = shifted backgrounds (9200..).
+# eval           : `obeyed eval segmentation --episodes-dir` (pycocotools COCO mask AP, per view, class-agnostic
+#                  and per class) on each held-out set, every $EVAL_EVERY-th frame: sim and tabletop
+#                  (eval_ref), then yolo:best.pt (eval_yolo).
+# ground         : `eval grounding` and `sim demo --policy grounded-geometric` at k = 4 (seeds 7000..),
+#                  $EPISODES_K4 episodes each, with sim and tabletop (ground_ref) and yolo:best.pt (ground_yolo).
+# plot           : the training curve docs/seg_loop_curve.png from ultralytics' results.csv.
+# table          : the markdown tables of the README from the JSON lines above.
 #
-# Everything it makes goes to $OUT (default /work/artifacts/seg-loop), outside the repository; every long
-# step runs under `nice -n 19` and `timeout`. A stage whose output exists is skipped, so a re-run resumes.
+# Everything it makes goes to $OUT (default /work/artifacts/seg-loop), outside the repository; every step runs
+# under nice ($NICE) and `timeout`. A step whose output exists is skipped, so a re-run resumes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-/work/artifacts/seg-loop}
-HOURS=${HOURS:-0.55}
+HOURS=${HOURS:-0.83}
 IMGSZ=${IMGSZ:-320}
 EPISODES_K4=${EPISODES_K4:-2}
+EVAL_EVERY=${EVAL_EVERY:-4}   # `eval segmentation` takes every n-th frame of each held-out episode
+HELD_OUT=${HELD_OUT:-seen unseen}  # held-out episode sets to evaluate on (also: background)
 export PYTHONPATH=$PWD
-PY=(nice -n 19 timeout 7200 .venv/bin/python -m obeyed_core.cli)
+NICE=${NICE:-10}          # the machine is shared: every step runs under nice (training: $TRAIN_NICE)
+TRAIN_NICE=${TRAIN_NICE:-5}
+PY=(nice -n "$NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli)
 SIM=(--size 320x240 --max-steps 40 --no-ground)
 mkdir -p "$OUT/logs"
 BEST=$OUT/runs/cpu/weights/best.pt
 
 record() {  # name scenario k background seed episodes
   local dir=$OUT/episodes/$1
-  if ls "$dir"/"$2"-k"$3"-s"$5"-* >/dev/null 2>&1; then return; fi
+  if ls "$dir"/"$2"-k"$3"-s"$5"-*.mcap >/dev/null 2>&1; then return; fi  # a left-over .part is redone
   "${PY[@]}" sim demo --scenario "$2" --k "$3" --background "$4" --seed "$5" --episodes "$6" "${SIM[@]}" \
     --record "$dir" >>"$OUT/logs/record.log" 2>&1
 }
 
-stage_record() {
-  record train distractors 0 tablecloth 1000 3
-  record train distractors 1 none 1100 3
-  record train distractors 4 none 1200 3
-  record train distractors 4 papers 1300 3
-  record train distractors 7 none 1400 3
-  record train distractors 7 tablecloth 1500 3
-  record heldout-seen distractors 4 none 9000 3
-  record heldout-unseen unseen 4 none 9100 2
-  [ -n "$(ls "$OUT/episodes/heldout-background" 2>/dev/null)" ] || "${PY[@]}" sim demo --scenario background \
-    --k 0 --seed 9200 --episodes 2 "${SIM[@]}" --record "$OUT/episodes/heldout-background" >>"$OUT/logs/record.log" 2>&1
+stage_record() {  # three recorders at a time: each pays ~2 min of start-up on this machine, then ~70 s/episode
+  record train distractors 0 tablecloth 1000 3 &
+  record train distractors 4 none 1200 3 &
+  record train distractors 7 tablecloth 1500 3 &
+  wait
+}
+
+stage_record_heldout() {  # other seeds of the SEEN objects; UNSEEN objects; shifted backgrounds
+  for s in $HELD_OUT; do
+    case $s in
+      seen) record heldout-seen distractors 4 none 9000 3 ;;
+      unseen) record heldout-unseen unseen 4 none 9100 2 ;;
+      background) record heldout-background background 0 none 9200 2 ;;
+      *) echo "seg_loop: unknown held-out set $s (seen, unseen, background)" >&2; exit 2 ;;
+    esac
+  done
 }
 
 stage_export() {
   [ -f "$OUT/export/train/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
-    --out "$OUT/export/train" --format yolo --every-n 4 --val-fraction 0.17 --seed 0 | tail -1
-  for s in seen unseen background; do
-    [ -f "$OUT/export/heldout-$s/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/heldout-$s" \
-      --out "$OUT/export/heldout-$s" --format yolo --every-n 4 --val-fraction 0 | tail -1
-  done
+    --out "$OUT/export/train" --format yolo --every-n 2 --val-fraction 0.12 --seed 0 | tail -1
 }
 
 stage_train() {
   [ -f "$BEST" ] && return
   local resume=()
   [ -f "$OUT/runs/cpu/weights/last.pt" ] && resume=(--resume)
-  "${PY[@]}" train seg --data "$OUT/export/train" --device cpu --imgsz "$IMGSZ" --batch 8 --workers 2 \
-    --epochs 60 --hours "$HOURS" --project "$OUT/runs" --name cpu "${resume[@]}" \
+  nice -n "$TRAIN_NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli train seg --data "$OUT/export/train" \
+    --device cpu --imgsz "$IMGSZ" --batch 8 --nbs 8 --lr0 0.002 --cache ram --workers 2 --patience 0 \
+    --epochs 100 --hours "$HOURS" --project "$OUT/runs" --name cpu "${resume[@]}" \
     2>>"$OUT/logs/train.log" | tail -1 | tee "$OUT/train.json"
 }
 
-stage_eval() {
-  .venv/bin/python scripts/seg_loop_eval.py "$BEST" "$OUT" | tail -1 | tee "$OUT/eval.json"
+json_of() {  # out log cmd...: the command's last stdout line (its JSON) into out, atomically; skip if done
+  local out=$1 log=$2
+  shift 2
+  [ -s "$out" ] && return
+  "$@" 2>>"$log" | tail -n 1 >"$out.tmp"
+  [ -s "$out.tmp" ] && mv "$out.tmp" "$out"
 }
+
+eval_one() {  # held-out set, segmenter, tag: `obeyed eval segmentation` (pycocotools mask AP) on its episodes
+  json_of "$OUT/eval-$1-$3.json" "$OUT/logs/eval-$1-$3.log" "${PY[@]}" eval segmentation \
+    --episodes-dir "$OUT/episodes/heldout-$1" --segmenter "$2" --every-n "$EVAL_EVERY" --coco-out "$OUT/coco/$1-$3"
+}
+
+stage_eval_ref() { for s in $HELD_OUT; do eval_one "$s" sim sim & eval_one "$s" tabletop tabletop; wait; done; }
+stage_eval_yolo() { for s in $HELD_OUT; do eval_one "$s" "yolo:$BEST" yolo; done; }
+stage_eval() { stage_eval_ref; stage_eval_yolo; }
 
 ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at k = 4, side by side
   local seg=$1 tag=$2
-  [ -s "$OUT/ground-$tag.json" ] || "${PY[@]}" eval grounding --scenario distractors --k 4 \
-    --episodes "$EPISODES_K4" --seed 7000 --size 320x240 --segmenter "$seg" --crossview geometric \
-    --max-steps 60 2>>"$OUT/logs/ground-$tag.log" | tail -1 >"$OUT/ground-$tag.json" &
-  [ -s "$OUT/demo-$tag.json" ] || "${PY[@]}" sim demo --scenario distractors --k 4 --episodes "$EPISODES_K4" \
-    --seed 7000 --size 320x240 --max-steps 120 --policy grounded-geometric --segmenter "$seg" \
-    2>>"$OUT/logs/demo-$tag.log" | tail -1 >"$OUT/demo-$tag.json" &
+  json_of "$OUT/ground-$tag.json" "$OUT/logs/ground-$tag.log" "${PY[@]}" eval grounding --scenario distractors \
+    --k 4 --episodes "$EPISODES_K4" --seed 7000 --size 320x240 --segmenter "$seg" --crossview geometric \
+    --max-steps 60 &
+  json_of "$OUT/demo-$tag.json" "$OUT/logs/demo-$tag.log" "${PY[@]}" sim demo --scenario distractors --k 4 \
+    --episodes "$EPISODES_K4" --seed 7000 --size 320x240 --max-steps 120 --policy grounded-geometric \
+    --segmenter "$seg" &
   wait
 }
 
-stage_ground_sim() { ground_one sim sim; }
+stage_ground_ref() { ground_one sim sim; ground_one tabletop tabletop; }
 stage_ground_yolo() { ground_one "yolo:$BEST" yolo; }
-stage_ground() { stage_ground_sim; stage_ground_yolo; tail -n 1 "$OUT"/ground-*.json "$OUT"/demo-*.json; }
+stage_ground() { stage_ground_ref; stage_ground_yolo; }
 
 stage_plot() {
   .venv/bin/python scripts/seg_loop_eval.py --plot "$OUT/runs/cpu/results.csv" docs/seg_loop_curve.png
 }
 
+stage_table() { .venv/bin/python scripts/seg_loop_eval.py --table "$OUT"; }
+
 stages=("$@")
-[ ${#stages[@]} -gt 0 ] || stages=(record export train eval ground plot)
+[ ${#stages[@]} -gt 0 ] || stages=(record export train record_heldout eval ground plot table)
 for s in "${stages[@]}"; do
   echo "== $s ($(date -u +%H:%M:%S))" >&2
   "stage_$s"

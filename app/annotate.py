@@ -370,7 +370,7 @@ def create_annotation_router(episodes_dir: Path, *, exports_dir: Path | None = N
     _page_routes(router)
     _episode_routes(router, ctx, episode_dep, frame_dep)
     _save_routes(router, frame_dep)
-    suggest_routes(router, frame_dep, _frame_json, _responses)  # POST .../frames/{i}/{view}/suggest
+    suggest_routes(router, frame_dep, _frame_json, _responses, episodes_dir.parent)  # POST .../{view}/suggest
     _export_routes(router, ctx)
     return router
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
@@ -38,6 +39,7 @@ from obeyed_core.annotate.store import (
     recorded_frame,
     saved_annotation,
 )
+from obeyed_core.atomic import OutsideFolderError, contained
 from obeyed_core.segment import Segmenter, make_segmenter
 from obeyed_core.types import CameraFrame, View
 
@@ -115,13 +117,29 @@ def _human_save(store: Any, view: View, frame: int, base_revision: int) -> HTTPE
         "current_revision": current.revision, "base_revision": base_revision})  # fmt: skip
 
 
+def _check_weights_path(spec: str, root: Path) -> None:
+    kind, _, arg = spec.partition(":")
+    if kind != "yolo" or not arg:
+        return
+    try:
+        contained(Path(arg).expanduser().resolve(), root.resolve())
+    except OutsideFolderError as e:
+        raise HTTPException(403, f"segmenter {spec!r}: weights are loaded only from under {root} (copy them "
+                                 f"there, or start the studio with --episodes inside their folder)") from e
+
+
 def suggest_routes(
     router: APIRouter,
     frame_dep: Callable[..., Any],
     frame_json: Callable[[str, FrameAnnotation], dict[str, Any]],
     responses: Callable[..., dict[int | str, dict[str, Any]]],
+    weights_root: Path,
 ) -> None:
-    """Add the suggestion route to the annotation `router` (its frame dependency and JSON helpers given)."""
+    """Add the suggestion route to the annotation `router` (its frame dependency and JSON helpers given).
+
+    A `yolo:PATH` must lie under `weights_root` (the folder holding the episodes folder, where `obeyed train
+    seg` runs usually go): loading weights unpickles them, so a request may not name any file on the machine.
+    """
     segmenters = _Segmenters()
 
     @router.post("/api/annotate/episodes/{name}/frames/{i}/{view}/suggest",
@@ -131,6 +149,7 @@ def suggest_routes(
         refused = _human_save(store, view, i, body.base_revision)
         if refused is not None:
             raise refused
+        _check_weights_path(spec, weights_root)
         seg, lock = segmenters.get(spec)
         cam, q = recorded_camera_frame(fr.ep.reader, i, view)
         try:

@@ -40,6 +40,9 @@ from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
 
 NO_EPISODE = "(no episodes yet)"
+#: The picker's first entry: refreshing the catalog (at every episode end) must never open an episode by
+#: itself, which would put the live camera views into replay; only the operator's choice opens one.
+CHOOSE = "(choose an episode)"
 DATASET_PREFIX = "dataset #"  # dropdown entries of the opened dataset's episodes: "dataset #<index>: <task> ..."
 FRAME_LAYERS = ("rgb", "grounded", "proposals", "grounding", "joint_states", "action", "instruction", "tf")
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
@@ -215,7 +218,7 @@ class RolloutBrowser:
 
         @self.episode_dd.on_update
         def _(e: viser.GuiEvent) -> None:
-            if self.episode_dd.value != NO_EPISODE:
+            if self.episode_dd.value not in (NO_EPISODE, CHOOSE):
                 try:
                     index = self._dataset_index(self.episode_dd.value)
                     if index is not None:
@@ -282,7 +285,7 @@ class RolloutBrowser:
         if self.dataset is not None:
             names += [f"{DATASET_PREFIX}{r.index}: {r.task[:60]} ({r.frames} frames)" for r in self.dataset.episodes()]
         keep = self.episode_dd.value
-        self.episode_dd.options = names or [NO_EPISODE]
+        self.episode_dd.options = [CHOOSE, *names] if names else [NO_EPISODE]
         if keep in names:
             self.episode_dd.value = keep
         return names

@@ -98,7 +98,6 @@ def test_a_stale_base_revision_is_409_and_writes_nothing(client: TestClient) -> 
 
 @pytest.mark.parametrize(("segmenter", "frame", "reason"), [
     ("watershed", FRAME, "unknown segmenter 'watershed': expected sim, tabletop or yolo:PATH"),
-    ("yolo:/nowhere/best.pt", FRAME, "no such weights file"),
     ("tabletop", "/api/annotate/episodes/rgb/frames/0/base", "needs a metric depth image"),
     ("sim", "/api/annotate/episodes/rgb/frames/0/base", "needs a sim frame with ground-truth seg"),
 ])
@@ -112,3 +111,15 @@ def test_a_bad_segmenter_or_an_unreadable_frame_is_400_with_the_reason(
 
 def test_the_episode_names_its_segmenter(client: TestClient) -> None:
     assert client.get("/api/annotate/episodes/sim").json()["meta"]["segmenter"] == "tabletop"
+
+
+def test_weights_outside_the_studio_folder_are_refused_403_and_missing_ones_400(
+    client: TestClient, tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    outside = tmp_path_factory.mktemp("elsewhere") / "best.pt"
+    outside.write_bytes(b"not loaded: a request may not make the server unpickle any file it names")
+    r = _suggest(client, f"yolo:{outside}")
+    assert r.status_code == 403 and "weights are loaded only from under" in r.json()["detail"], r.text
+    r = _suggest(client, f"yolo:{tmp_path / 'runs' / 'best.pt'}")  # under the studio folder, but missing
+    assert r.status_code == 400 and "no such weights file" in r.json()["detail"], r.text
+    assert client.get(FRAME).json()["revision"] == 0

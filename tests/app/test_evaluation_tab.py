@@ -89,3 +89,19 @@ def test_failed_episode_opens_in_the_rollout_browser_at_its_failure_frame(tmp_pa
         assert tab.failure_md.content.startswith("**Cannot open**")
     finally:
         rollouts.stop()
+
+
+def test_a_new_episode_in_the_catalog_does_not_take_over_the_views(server: viser.ViserServer,
+                                                                  tmp_path: Path) -> None:
+    """An episode ending refreshes the picker; that must not open it (and put the live views into replay)."""
+    eps = tmp_path / "episodes"
+    eps.mkdir()
+    rollouts = RolloutBrowser(server, eps, server.gui.add_tab_group())
+    try:
+        _write_episode(eps / "first.mcap", 4)
+        rollouts.refresh()
+        assert rollouts.current is None, "refreshing the catalog opened an episode"
+        rollouts.episode_dd.value = rollouts.label_of("first.mcap")  # the operator picks it
+        assert rollouts.current is not None and rollouts.current.path.name == "first.mcap"
+    finally:
+        rollouts.stop()

@@ -9,7 +9,7 @@ import numpy as np
 import viser
 from conftest import EPISODES
 
-from app.rollouts import DATASET_PREFIX, RolloutBrowser
+from app.rollouts import CHOOSE, DATASET_PREFIX, RolloutBrowser
 
 
 def _free_port() -> int:
@@ -25,7 +25,9 @@ def test_browser_opens_dataset_episodes(make_dataset, tmp_path: Path) -> None:
         tabs = srv.gui.add_tab_group()
         b = RolloutBrowser(srv, tmp_path / "episodes", tabs, dataset=root)
         try:
-            names = b.episode_dd.options
+            options = b.episode_dd.options
+            assert options[0] == CHOOSE and b.current is None  # listing opens nothing by itself
+            names = options[1:]
             assert len(names) == len(EPISODES) and all(n.startswith(DATASET_PREFIX) for n in names)
             assert names[1] == f"{DATASET_PREFIX}1: {EPISODES[1][1]} ({EPISODES[1][0]} frames)"
             b.episode_dd.value = names[2]  # the dropdown's callback opens it

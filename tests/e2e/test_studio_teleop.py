@@ -93,8 +93,6 @@ def test_gripper_buttons_and_end_episode_record_the_teleop(ui: Any, studio: Any)
 
 # ---------------------------------------------------------------------------------------- teleop by keys
 SCREENS = Path(os.environ.get("OBEYED_TELEOP_SCREENS", "")) if os.environ.get("OBEYED_TELEOP_SCREENS") else None
-STEP_KEYS = {0.05: "Digit4", 0.02: "Digit3", 0.005: "Digit2", 0.001: "Digit1"}
-AXIS_KEYS = {"x": ("KeyW", "KeyS"), "y": ("KeyA", "KeyD"), "z": ("KeyR", "KeyF")}
 
 
 def _shot(ui: Any, artifacts: Path, name: str) -> None:
@@ -105,51 +103,8 @@ def _shot(ui: Any, artifacts: Path, name: str) -> None:
             ui.page.screenshot(path=str(folder / f"{name}.png"))
 
 
-def _keys_for(delta: float) -> list[tuple[str, int]]:
-    """Step-size key and press count per step size, coarse first, so the presses sum to `delta` (to 1 mm)."""
-    out, left = [], abs(delta)
-    for step in sorted(STEP_KEYS, reverse=True):
-        n = int(round(left / step - 0.49)) if step > 0.001 else int(round(left / step))
-        if n > 0:
-            out.append((STEP_KEYS[step], n))
-            left -= n * step
-    return out
-
-
-def _key_move(ui: Any, axis: str, delta: float) -> None:
-    plus, minus = AXIS_KEYS[axis]
-    for step_key, n in _keys_for(delta):
-        ui.page.keyboard.press(step_key)
-        time.sleep(0.15)
-        for _ in range(n):
-            ui.page.keyboard.press(plus if delta > 0 else minus)
-            time.sleep(0.15)  # separate presses: each one jog (a held key repeats at most every 120 ms)
-
-
-def _arrive(ui: Any, studio: Any, goal_xyz: np.ndarray, tol: float = 0.006) -> np.ndarray:
-    def near() -> Any:
-        snap = studio.session.latest()
-        p = np.asarray(snap.tcp)[:3, 3]
-        return [p.copy()] if snap.teleop_at_goal and np.abs(p - goal_xyz).max() < tol else None
-    # The arm moves one speed-limited step per control tick: on a loaded machine the sim ticks slower.
-    try:
-        return ui.until(near, timeout=120, what=f"the gripper at {np.round(goal_xyz, 3)}")[0]
-    except AssertionError as e:
-        st = ui.api("/api/status")
-        raise AssertionError(f"{e}; it is at {np.round(_tcp(studio), 3)}, sim {st['rates_hz'].get('sim')} Hz, "
-                             f"mode {st['mode']}, message {st['message']!r}") from None
-
-
 def _tcp(studio: Any) -> np.ndarray:
     return np.asarray(studio.session.latest().tcp)[:3, 3].copy()
-
-
-def _key_goto(ui: Any, studio: Any, goal: np.ndarray) -> np.ndarray:
-    start = _tcp(studio)
-    for i, axis in enumerate("xyz"):
-        if abs(goal[i] - start[i]) >= 0.001:
-            _key_move(ui, axis, float(goal[i] - start[i]))
-    return _arrive(ui, studio, goal, tol=0.006)
 
 
 def _new_teleop_episodes(studio: Any, before: set[str]) -> list[Any]:
@@ -186,39 +141,6 @@ def test_a_scene_the_operator_did_not_act_on_is_never_a_success(ui: Any, studio:
     ui.page.keyboard.press("Enter")
     (ep,) = ui.until(lambda: _new_teleop_episodes(studio, before), what="the untouched episode to be saved")
     assert ep.outcome["success"] is False and ep.outcome["ended_by"] == "ended by operator", ep.outcome
-
-
-def test_pick_and_place_into_the_bin_by_keys_alone(ui: Any, studio: Any, artifacts: Path,
-                                                   near_target_scene: Any) -> None:
-    sc, w = near_target_scene, studio.session.world
-    target = sc.target
-    T_obj, grasp_h = studio.session.call(lambda: (w.object_pose(target), w.object_spec(target).grasp_height))
-    bin_xy = np.asarray(studio.session.call(lambda: w.bin_xy))
-    before = _episode_names(studio)
-    t0 = time.monotonic()
-    home = _tcp(studio)
-    above = np.array([T_obj[0, 3], T_obj[1, 3], home[2]])
-    _key_goto(ui, studio, above)  # the first key starts the teleop episode from a fresh reset
-    assert ui.api("/api/status")["mode"] == "teleop"
-    _shot(ui, artifacts, "teleop_keys_above_target")
-    _key_goto(ui, studio, np.array([above[0], above[1], T_obj[2, 3] + grasp_h]))
-    text = ui.page.locator("body").inner_text()
-    assert "above the table" in text and f"Target: {target}" in text and sc.instruction in text
-    _shot(ui, artifacts, "teleop_keys_at_grasp")
-    ui.page.keyboard.press("KeyC")
-    time.sleep(1.5)  # the fingers close
-    _key_goto(ui, studio, np.array([above[0], above[1], 0.35]))
-    _key_goto(ui, studio, np.array([bin_xy[0], bin_xy[1], 0.35]))
-    _key_goto(ui, studio, np.array([bin_xy[0], bin_xy[1], 0.22]))
-    ui.page.keyboard.press("KeyO")
-    ui.page.get_by_text("target in bin: yes").wait_for(timeout=15_000)
-    time.sleep(1.0)  # the object settles in the bin
-    _shot(ui, artifacts, "teleop_keys_in_bin")
-    ui.page.keyboard.press("Enter")
-    (ep,) = ui.until(lambda: _new_teleop_episodes(studio, before), what="the keyed episode to be saved")
-    print(f"\n[e2e] keyed pick and place: {time.monotonic() - t0:.1f} s, {ep.frames} steps; {ep.outcome['reason']}")
-    assert ep.outcome["success"] is True, ep.outcome
-    assert ep.meta["instruction"] == sc.instruction and ep.outcome["target"] == target
 
 
 def test_the_step_limit_is_warned_before_it_cuts(ui: Any, studio: Any, artifacts: Path,

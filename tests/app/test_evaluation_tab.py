@@ -101,7 +101,7 @@ def test_a_new_episode_in_the_catalog_does_not_take_over_the_views(server: viser
         _write_episode(eps / "first.mcap", 4)
         rollouts.refresh()
         assert rollouts.current is None, "refreshing the catalog opened an episode"
-        rollouts.episode_dd.value = rollouts.label_of("first.mcap")  # the operator picks it
+        rollouts.episode_dd.value = "first.mcap"  # the operator picks it
         assert rollouts.current is not None and rollouts.current.path.name == "first.mcap"
     finally:
         rollouts.stop()

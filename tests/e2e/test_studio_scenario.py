@@ -44,7 +44,9 @@ def test_switching_the_scenario_changes_the_scene(ui: Any, studio: Any, artifact
     base_after, canvas_after = _shot(ui.live_image("Base")), _shot(canvas)
     page.screenshot(path=str(artifacts / "scenario_spatial.png"))
     assert np.abs(base_after - base_before).mean() > 3.0, "the base camera image did not change"
-    assert np.abs(canvas_after - canvas_before).mean() > 1.0, "the 3D view did not change"
+    # New objects are small in the 3D view: count the pixels that changed clearly, not the mean change.
+    changed = (np.abs(canvas_after - canvas_before).max(axis=2) > 40).mean()
+    assert changed > 0.002, f"the 3D view did not change ({changed:.2%} of its pixels)"
 
 
 def test_template_dropdown_fills_the_instruction_and_ground_now_regrounds(ui: Any, studio: Any) -> None:

@@ -81,7 +81,7 @@ def test_first_estimate_of_a_tall_bottle_cut_off_in_the_wrist_view_has_its_real_
         obs = sim_world.observe(scenario.instruction)
         policy = GroundedGeometricPolicy()
         policy.reset(EpisodeContext(scenario.instruction, 10.0, {}, None))
-        policy.act(grounder.start(scenario.instruction, obs), obs)
+        policy.act(grounder.begin(scenario.instruction).step(obs), obs)
     finally:
         grounder.close()
     T = sim_world.object_pose(scenario.target)

@@ -165,14 +165,10 @@ def capsule_distance(points: np.ndarray, capsules: Sequence[Capsule]) -> np.ndar
 
 
 def _ur10e_capsules(q6: np.ndarray, gripper: float) -> Sequence[Capsule]:
-    """The sim UR10e + 2F-85 capsules; the gripper command maps to finger travel (0 open .. stroke closed)."""
-    try:
-        from obeyed_core.robot.capsules import link_capsules
-        from obeyed_core.robot.gripper import FINGER_STROKE
-    except ImportError as e:
-        raise ImportError(
-            "segmenter 'tabletop': robot labelling needs obeyed_core.robot.capsules.link_capsules"
-        ) from e
+    """The UR10e + 2F-85 capsules; the gripper command maps to finger travel (0 open .. stroke closed)."""
+    from obeyed_core.robot.capsules import link_capsules  # numpy only, but not needed until a frame comes
+    from obeyed_core.robot.gripper import FINGER_STROKE
+
     return link_capsules(q6, float(np.clip(gripper, 0.0, 1.0)) * FINGER_STROKE)
 
 

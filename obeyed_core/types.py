@@ -1,4 +1,4 @@
-"""The data that flows through one control cycle, in one place (DESIGN.md "Data flow").
+"""The data that flows through one control cycle, in one place.
 
 Plain dataclasses over numpy arrays; every stage reads these and returns these, nothing else.
 Shapes are in the type comments: H x W images, masks boolean H x W.
@@ -19,7 +19,7 @@ ProposalClass = Literal["robot_arm", "object"]
 #: (carried, but an object grounded in this view is not seen now: hidden, gone, or its track broke).
 GateState = Literal["regrounded", "tracked", "lost"]
 PROPOSAL_CLASSES: tuple[ProposalClass, ProposalClass] = ("robot_arm", "object")
-#: Ground-truth segmentation kinds of the sim (issue 2).
+#: Ground-truth segmentation kinds of the sim.
 SegKind = Literal["robot_arm", "gripper", "object", "bin", "table", "background"]
 
 

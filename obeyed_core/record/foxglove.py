@@ -1,8 +1,8 @@
 """Foxglove's JSON schemas (embedded verbatim) and ours, message builders and decoders.
 
 Foxglove only recognises a JSON message when its channel's schema carries Foxglove's exact name
-(REFERENCE §6), so every image, annotation, calibration and transform channel uses the files under
-`schemas/`, copied byte for byte from github.com/foxglove/schemas (`schemas/jsonschema/`). Data Foxglove
+(`foxglove.CompressedImage`, `foxglove.RawImage`, ...), so every image, annotation, calibration and
+transform channel uses the files under `schemas/`, copied byte for byte from github.com/foxglove/schemas (`schemas/jsonschema/`). Data Foxglove
 has no schema for (joint states, actions, the grounding record, the proposals' masks) uses documented
 schemas of ours under `schemas/obeyed/`, named `obeyed.*`. Binary fields are base64 strings, as
 Foxglove's JSON schemas declare (`"contentEncoding": "base64"`).

@@ -1,9 +1,9 @@
-"""`obeyed bench sim`: physics substep and two-camera render cost, as medians (DESIGN: numbers that matter
-are measured by a benchmark command, never asserted as wall-clock bounds in unit tests).
+"""`obeyed bench sim`: physics substep and two-camera render cost, as medians (numbers that matter are
+measured by a benchmark command, never asserted as wall-clock bounds in unit tests).
 
 Render = RGB + metric depth + stable-id segmentation for both cameras, including the conversion to numpy
 that every observation pays. One world serves every size (cameras are re-created per size), because the
-first frame of a process costs ~10 s of pipeline compilation (REFERENCE §8).
+first frame of a process costs ~10 s of pipeline compilation (docs/platform-notes.md, "SAPIEN on CPU").
 """
 
 from __future__ import annotations

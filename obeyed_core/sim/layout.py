@@ -20,7 +20,7 @@ MIN_GAP = 0.02  # free space between two objects' footprints, metres
 # Where the grey bin (receptacle) stands: the centre of its floor. Its size is robot.cell's.
 BIN_CENTER = (0.70, 0.52)
 
-# Cameras (REFERENCE §1): 720 x 540 after the paper's resize + centre crop of a 1280 x 720 RealSense
+# Cameras: 720 x 540 after the paper's resize + centre crop of a 1280 x 720 RealSense
 # stream, which leaves about 42.5 degrees of vertical field of view.
 IMAGE_SIZE = (720, 540)  # width, height
 FOVY_DEG = 42.5

@@ -27,7 +27,8 @@ Rgb = tuple[float, float, float]
 Role = Literal["body", "label", "cap"]
 SectionKind = Literal["ellipse", "rrect"]
 
-#: The receptacle the world builds; instructions and the VLM name it so (REFERENCE §1, stage 2a).
+#: The receptacle the world builds; instructions and the VLM name it so (the paper's stage 2a lists
+#: the queried object and the receptacle).
 BIN_NAME = "grey bin"
 
 #: Object friction, static and dynamic (pad and object friction 1.0 gave 160/160 friction lifts).
@@ -311,7 +312,8 @@ def _make(
 
 
 # The paper's training objects (experiments, "Training data curation"), in its order. Sizes are typical retail
-# packs; masses are filled packs, kept within what REFERENCE §8's friction grasps lifted reliably.
+# packs; masses are filled packs, kept within what the friction grasps
+# of docs/platform-notes.md ("SAPIEN on CPU") lifted reliably.
 SEEN_OBJECTS: tuple[ObjectSpec, ...] = (
     _make("spice bottle", True, "spice_bottle", (0.045, 0.045, 0.115),
           (0.78, 0.42, 0.18), (0.95, 0.90, 0.75), (0.08, 0.08, 0.08), 0.09),

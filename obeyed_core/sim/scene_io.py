@@ -1,4 +1,4 @@
-"""Write and read one rendered sim scene as plain files: the contract of `obeyed sim render` (issue 2 §3).
+"""Write and read one rendered sim scene as plain files: the contract of `obeyed sim render`.
 
 A folder holds `base_rgb.png`, `base_depth.npy` (float32 metres, 0 = no hit), `base_seg.npy` (int32 stable
 ids), the same three for `wrist_`, and `scene.json`:

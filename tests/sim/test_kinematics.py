@@ -202,7 +202,7 @@ def test_urdf_limits_efforts_masses(urdf_root: ET.Element,
         assert eig.min() > 0, name
         assert eig[0] + eig[1] >= eig[2] * (1 - 1e-9), name  # a physical body's principal moments
     for name, mass in {"shoulder_link": 7.369, "upper_arm_link": 13.051, "forearm_link": 3.989,
-                       "wrist_1_link": 2.1, "wrist_2_link": 1.98}.items():  # REFERENCE §7
+                       "wrist_1_link": 2.1, "wrist_2_link": 1.98}.items():  # UR10e link masses (kg)
         assert LINK_MASSES[name] == mass
     _, robot = physx_scene
     for link in robot.get_links():
@@ -218,7 +218,7 @@ def test_sapien_mimic_couples_fingers(physx_scene: tuple[sapien.Scene, sapien.ph
     for j, target in zip(joints[:6], Q_HOME, strict=True):
         j.set_drive_properties(1e6, 1e4)
         j.set_drive_target(float(target))
-    joints[6].set_drive_properties(1e4, 300, 50, mode="force")  # REFERENCE §8 finger drive
+    joints[6].set_drive_properties(1e4, 300, 50, mode="force")  # finger drive in force mode
     joints[6].set_drive_target(0.03)
     joints[7].set_drive_properties(0.0, 0.0)
     for _ in range(250):
@@ -242,7 +242,7 @@ def test_finger_pads_face_each_other_along_tcp_y(
                 if np.allclose(sorted(size), sorted(PAD_SIZE)):
                     pads[link.get("name")] = (_urdf_origin(c.find("origin")), np.array(size))
     assert set(pads) == {"left_finger_link", "right_finger_link"}
-    # The contact face is 2 cm x 4 cm (REFERENCE §8).
+    # The Robotiq 2F-85 pad's contact face is 2 cm x 4 cm.
     assert sorted(PAD_SIZE)[1:] == [0.02, 0.04]
     for finger in (0.0, 0.02, FINGER_STROKE):
         robot.set_qpos(np.concatenate([Q_HOME, [finger, finger]]).astype(np.float32))

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
 
+import annotation_episodes
 import numpy as np
 import pytest
-from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from app.annotate import create_annotation_router
 from obeyed_core import atomic
 from obeyed_core.annotate.store import AnnotationStore, Instance
 from obeyed_core.atomic import OutsideFolderError
@@ -65,35 +65,28 @@ def test_a_link_inside_the_folder_still_works(layout: tuple[Path, Path]) -> None
     assert rec.revision == 1 and (eps / "real.annotations" / "base" / "000000.json").is_file()
 
 
-def test_linked_episode_files_out_of_the_folder_are_refused(layout: tuple[Path, Path], tmp_path: Path) -> None:
+def test_linked_episode_files_out_of_the_folder_are_refused(layout: tuple[Path, Path],
+                                                            annotation_client: Callable[..., TestClient]) -> None:
     eps, outside = layout
     (outside / "far.mcap").write_bytes((eps / "ep0.mcap").read_bytes())
     (eps / "far.mcap").symlink_to(outside / "far.mcap")
     row = {s.name: s for s in list_episodes(eps)}["far"]
     assert row.status == "corrupt" and "outside" in row.error
-    app = FastAPI()
-    app.include_router(create_annotation_router(eps, exports_dir=tmp_path / "exports"))
-    client = TestClient(app, raise_server_exceptions=False)
+    client = annotation_client(eps, raise_server_exceptions=False)
     r = client.get("/api/annotate/episodes/far")
     assert r.status_code == 404 and "outside" in r.json()["detail"]
 
 
-def test_a_save_through_an_annotations_link_is_403_and_writes_nothing(tmp_path: Path) -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("_api", Path(__file__).parent.parent / "app" /
-                                                  "test_annotate_api.py")
-    assert spec is not None and spec.loader is not None
-    api = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(api)
-    client = api.client.__wrapped__(tmp_path)
+def test_a_save_through_an_annotations_link_is_403_and_writes_nothing(
+        tmp_path: Path, annotation_client: Callable[..., TestClient]) -> None:
+    client = annotation_client(annotation_episodes.record_demo_episodes(tmp_path))
     outside = tmp_path / "outside"
     outside.mkdir()
     (tmp_path / "episodes" / "demo.annotations").symlink_to(outside, target_is_directory=True)
-    m = np.zeros((api.H, api.W), bool)
+    m = np.zeros((annotation_episodes.H, annotation_episodes.W), bool)
     m[1:5, 1:5] = True
     body = {"base_revision": 0, "instances": [{"id": 1, "class": "object", "rle": rle_uncompressed(m)}]}
-    r = client.put(api.FRAME, json=body)
+    r = client.put(annotation_episodes.FRAME, json=body)
     assert r.status_code == 403 and "outside" in r.json()["detail"]
     assert list(outside.iterdir()) == []
 
@@ -126,15 +119,9 @@ def test_atomic_write_fsyncs_the_folder_after_the_rename(tmp_path: Path, monkeyp
     assert (True, True) in synced[1:]  # then its folder, after the rename
 
 
-def test_one_linked_annotations_folder_does_not_break_the_list(tmp_path: Path) -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("_api2", Path(__file__).parent.parent / "app" /
-                                                  "test_annotate_api.py")
-    assert spec is not None and spec.loader is not None
-    api = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(api)
-    client = api.client.__wrapped__(tmp_path)
+def test_one_linked_annotations_folder_does_not_break_the_list(
+        tmp_path: Path, annotation_client: Callable[..., TestClient]) -> None:
+    client = annotation_client(annotation_episodes.record_demo_episodes(tmp_path))
     (tmp_path / "outside").mkdir()
     (tmp_path / "episodes" / "demo.annotations").symlink_to(tmp_path / "outside", target_is_directory=True)
     r = client.get("/api/annotate/episodes")

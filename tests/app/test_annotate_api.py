@@ -7,69 +7,22 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fastapi import FastAPI
+from annotation_episodes import FRAME, H, W, masks, record_demo_episodes
 from fastapi.testclient import TestClient
 
-from app.annotate import create_annotation_router
 from obeyed_core.masks import rle_decode, rle_uncompressed
-from obeyed_core.record import EpisodeReader, EpisodeRecorder
+from obeyed_core.record import EpisodeReader
 from obeyed_core.record import foxglove as fg
-from obeyed_core.types import (
-    CameraFrame,
-    GroundedObservation,
-    GroundedView,
-    Observation,
-    Proposals,
-    SegInfo,
-    Selection,
-)
-
-H, W = 60, 80
-K = np.array([[80.0, 0, W / 2], [0, 80.0, H / 2], [0, 0, 1]])
-
-
-def masks(f: int) -> np.ndarray:
-    m = np.zeros((2, H, W), bool)
-    m[0, 10:30, 10 + f : 30 + f] = True
-    m[1, 35:60, 50:80] = True
-    return m
-
-
-def _gv(p: Proposals) -> GroundedView:
-    z = np.zeros((H, W), bool)
-    return GroundedView(np.zeros((H, W, 3), np.uint8), np.zeros((224, 224, 3), np.uint8), z, z, p,
-                        Selection({}, "t"))
 
 
 @pytest.fixture
-def client(tmp_path: Path) -> TestClient:
-    eps = tmp_path / "episodes"
-    rng = np.random.default_rng(0)
-    with EpisodeRecorder(eps / "demo.mcap", {"scenario": "distractors", "seed": 3}) as rec:
-        for f in range(4):
-            rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
-            p = Proposals(masks(f), ["object", "robot_arm"], np.ones(2, np.float32), ["apple", "robot_arm"])
-            cam = CameraFrame(rgb, K, np.eye(4))
-            rec.add_step(0.1 * f, Observation(cam, cam, q=np.zeros(7)),
-                         GroundedObservation(_gv(p), _gv(p), []))
-        rec.finish({"success": True})
-    seg = np.zeros((H, W), np.int32)
-    seg[5:25, 5:25] = 30
-    ids = {0: SegInfo("background", "background"), 30: SegInfo("mug", "object")}
-    with EpisodeRecorder(eps / "sim.mcap", {"scenario": "spatial", "seed": 1}) as rec:
-        cam = CameraFrame(np.zeros((H, W, 3), np.uint8), K, np.eye(4), seg=seg, seg_ids=ids)
-        rec.add_step(0.0, Observation(cam, cam, q=np.zeros(7)))
-        rec.finish({"success": True})
-    app = FastAPI()
-    app.include_router(create_annotation_router(eps, exports_dir=tmp_path / "exports"))
-    return TestClient(app)
-
-
-FRAME = "/api/annotate/episodes/demo/frames/1/base"
+def client(tmp_path: Path, annotation_client: Callable[..., TestClient]) -> TestClient:
+    return annotation_client(record_demo_episodes(tmp_path))
 
 
 def instance_json(iid: int, cls: str, name: str, mask: np.ndarray) -> dict:

@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from app.annotate import create_annotation_router
 from obeyed_core.masks import rle_decode, rle_uncompressed
 from obeyed_core.record import EpisodeRecorder
 from obeyed_core.types import CameraFrame, Observation, SegInfo
@@ -24,7 +23,7 @@ BOX = (slice(20, 40), slice(30, 55))  # rows, cols of a 10 cm box seen from abov
 
 
 @pytest.fixture
-def client(tmp_path: Path) -> TestClient:
+def client(tmp_path: Path, annotation_client: Callable[..., TestClient]) -> TestClient:
     eps = tmp_path / "episodes"
     seg = np.zeros((H, W), np.int32)
     seg[BOX] = 30
@@ -41,9 +40,7 @@ def client(tmp_path: Path) -> TestClient:
         cam = CameraFrame(np.zeros((H, W, 3), np.uint8), K, T_DOWN)
         rec.add_step(0.0, Observation(cam, cam, q=np.zeros(7)))
         rec.finish({"success": True})
-    app = FastAPI()
-    app.include_router(create_annotation_router(eps, exports_dir=tmp_path / "exports"))
-    return TestClient(app)
+    return annotation_client(eps)
 
 
 FRAME = "/api/annotate/episodes/sim/frames/1/base"

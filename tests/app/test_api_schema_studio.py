@@ -4,22 +4,17 @@ as documented, invalid data refused."""
 
 from __future__ import annotations
 
-import importlib.util
 import tempfile
 from pathlib import Path
 
 import schemathesis
+from annotation_episodes import record_demo_episodes
 from hypothesis import HealthCheck, settings
 
 from app.server import create_app
 
-_spec = importlib.util.spec_from_file_location("_annotate_api", Path(__file__).with_name("test_annotate_api.py"))
-assert _spec is not None and _spec.loader is not None
-_api = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_api)
-
 _root = Path(tempfile.mkdtemp(prefix="obeyed-schema-"))
-_api.client.__wrapped__(_root)  # records episodes/demo.mcap and episodes/sim.mcap under _root
+record_demo_episodes(_root)
 
 
 class _Studio:

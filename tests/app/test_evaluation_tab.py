@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import socket
 from collections.abc import Iterator
@@ -10,22 +9,12 @@ from pathlib import Path
 
 import pytest
 import viser
+from synthetic_episode import write_episode
 
 from app.evaluation import EvaluationTab, default_eval_dir, open_in_rollouts
 from app.rollouts import RolloutBrowser
 from obeyed_core.eval import paper, report
 from obeyed_core.eval.protocols import Cell, ScenarioSpec
-
-_WRITER = Path(__file__).resolve().parents[1] / "record" / "test_writer.py"
-
-
-def _write_episode(path: Path, n: int) -> Path:
-    """A small synthetic recording, written by the recorder's own test helper."""
-    spec = importlib.util.spec_from_file_location("_record_writer_helpers", _WRITER)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.write_episode(path, n)
 
 
 def _results(folder: Path, cell: Cell, frame: int) -> None:
@@ -68,7 +57,7 @@ def test_failed_episode_opens_in_the_rollout_browser_at_its_failure_frame(tmp_pa
     run = tmp_path / "evaluations" / "grid-a"
     rec = run / "recordings" / cell.slug
     rec.mkdir(parents=True)
-    _write_episode(rec / "001.mcap", 8)
+    write_episode(rec / "001.mcap", 8)
     _results(run, cell, frame=5)
     report.render_report(run)
     tabs = server.gui.add_tab_group()
@@ -98,7 +87,7 @@ def test_a_new_episode_in_the_catalog_does_not_take_over_the_views(server: viser
     eps.mkdir()
     rollouts = RolloutBrowser(server, eps, server.gui.add_tab_group())
     try:
-        _write_episode(eps / "first.mcap", 4)
+        write_episode(eps / "first.mcap", 4)
         rollouts.refresh()
         assert rollouts.current is None, "refreshing the catalog opened an episode"
         rollouts.episode_dd.value = "first.mcap"  # the operator picks it

@@ -3,22 +3,17 @@ annotation API answers them with a 4xx, and every other episode keeps working.""
 
 from __future__ import annotations
 
-import importlib.util
 import struct
 from pathlib import Path
 
 import pytest
+import synthetic_episode as synth
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.annotate import create_annotation_router
 from obeyed_core.record import EpisodeReader, list_episodes
 from obeyed_core.record.mcap_index import MAGIC
-
-_spec = importlib.util.spec_from_file_location("_record_synthetic", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 
 def _flip(data: bytes, at: int) -> bytes:

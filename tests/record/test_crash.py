@@ -4,7 +4,6 @@ it into a valid file without touching the original; so does a file cut at any by
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import signal
 import struct
@@ -16,17 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import synthetic_episode as synth
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 
 from obeyed_core.record import EpisodeReader, check_episode, list_episodes
 from obeyed_core.record.catalog import summarize_episode
 from obeyed_core.record.writer import part_path
-
-_spec = importlib.util.spec_from_file_location("_record_synthetic", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 #: The child records steps until it is killed, printing "<steps> <file size>" after each one.
 CHILD = textwrap.dedent("""
@@ -51,7 +46,7 @@ def _sha(path: Path) -> str:
 
 def test_sigkill_mid_episode_then_recover(tmp_path: Path) -> None:
     final = tmp_path / "ep.mcap"
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(Path(__file__).with_name("test_writer.py")),
+    child = subprocess.Popen([sys.executable, "-c", CHILD, synth.__file__,
                               str(final)], stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     sizes: list[int] = []

@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+import synthetic_episode as synth
 
 from obeyed_core import cli
-
-_spec = importlib.util.spec_from_file_location("_record_synthetic_cli", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 
 def test_list_counts_corrupt_recordings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

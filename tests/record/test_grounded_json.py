@@ -3,21 +3,16 @@ records written before the gate fields existed."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
+import synthetic_episode as synth
 
 from obeyed_core.grounded_json import GroundingRecord, ViewRecord, grounded_to_dict
 from obeyed_core.record import EpisodeReader, EpisodeRecorder
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import Selection
-
-_spec = importlib.util.spec_from_file_location("_record_synthetic_json", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 #: A /grounding message exactly as recordings made before the gate fields were written hold it.
 OLD_MESSAGE = {

@@ -3,20 +3,15 @@ that is not an MCAP, and an MCAP with no OBEYED metadata at all."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+import synthetic_episode as synth
 from mcap.writer import Writer
 
 from obeyed_core.record import EpisodeReader, EpisodeRecorder
 from obeyed_core.record.mcap_index import CorruptMcap, McapIndex
-
-_spec = importlib.util.spec_from_file_location("_record_synthetic_idx", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 
 @pytest.fixture(scope="module")

@@ -3,23 +3,17 @@ access, time series, listing, and `check` catching what Foxglove would choke on.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import synthetic_episode as synth
 from mcap.writer import Writer
 
 from obeyed_core.record import EpisodeReader, check_episode, list_episodes
 from obeyed_core.record import foxglove as fg
 from obeyed_core.record.writer import STEP_TOPICS
-
-# The synthetic episode of test_writer.py, loaded by path (tests/ is not a package).
-_spec = importlib.util.spec_from_file_location("_record_synthetic", Path(__file__).with_name("test_writer.py"))
-assert _spec is not None and _spec.loader is not None
-synth = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(synth)
 
 N = 8
 
@@ -71,7 +65,7 @@ def test_frame_decodes_what_was_recorded(episode: Path) -> None:
             assert np.allclose(fr.q, obs.q) and fr.joint_names == list(fg.JOINT_NAMES)
             assert np.allclose(fr.action, np.r_[obs.q[:6] + 0.01, 1.0])
             assert fr.instruction == "put the coke can in the bin"
-            assert np.allclose(fr.transforms["tcp"], synth._pose(k, 0.2), atol=1e-9)
+            assert np.allclose(fr.transforms["tcp"], synth.pose(k, 0.2), atol=1e-9)
             if k % 2 == 0:
                 assert fr.grounding is not None
                 assert fr.grounding.names == ["coke can", "bin"]

@@ -42,8 +42,9 @@ def test_render_then_ground_writes_the_contract_files(shared_world, tmp_path: Pa
               "wrist_224.png", "selections.json", "timings.json"):
         assert (out / f).is_file(), f
     sel = json.loads((out / "selections.json").read_text())
-    assert set(sel) >= {"names", "base", "wrist", "rejected", "reason", "vlm", "raw"}
-    assert sel["vlm"] == "sim oracle" and sel["names"][0] == meta["target"] and sel["base"][meta["target"]]
+    assert set(sel) >= {"names", "views", "rejected", "reason", "vlm_label", "vlm_replies", "timings_ms"}
+    assert sel["vlm_label"] == "sim oracle" and sel["names"][0] == meta["target"]
+    assert sel["views"]["base"]["marks"][meta["target"]]
     assert cv2.imread(str(out / "base_224.png")).shape == (224, 224, 3)
 
 

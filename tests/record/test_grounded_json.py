@@ -7,9 +7,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import synthetic_episode as synth
 
 from obeyed_core.grounded_json import GroundingRecord, ViewRecord, grounded_to_dict
+from obeyed_core.io import read_selections, selections_dict
 from obeyed_core.record import EpisodeReader, EpisodeRecorder
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import Selection
@@ -72,3 +74,36 @@ def test_recorder_and_reader_agree(tmp_path: Path) -> None:
         rec.finish({"success": True, "abstained": False, "reason": ""})
     with EpisodeReader(path) as ep:
         assert ep.frame(0).grounding == GroundingRecord.of(g)
+
+
+def test_selections_json_is_the_grounding_record_and_reads_back(tmp_path: Path) -> None:
+    g = _grounded()
+    path = tmp_path / "selections.json"
+    path.write_text(json.dumps(selections_dict(g, ['{"coke can": [1]}'])))
+    record, replies = read_selections(path)
+    assert record == GroundingRecord.of(g) and replies == ['{"coke can": [1]}']
+
+
+#: A selections.json as `obeyed ground` wrote it before the file held the grounding record.
+FLAT_SELECTIONS = {
+    "names": ["coke can", "bin"], "base": {"coke can": [1], "bin": [2]}, "wrist": {"coke can": [3], "bin": []},
+    "rejected": False, "reason": "", "vlm": "sim oracle", "raw": ["{...}"],
+    "confidence": {"base": {"coke can": 0.9}, "wrist": {}}, "source": {"base": "sim oracle", "wrist": "tracked"},
+}
+
+
+def test_a_selections_json_in_the_flat_layout_still_reads(tmp_path: Path) -> None:
+    path = tmp_path / "selections.json"
+    path.write_text(json.dumps(FLAT_SELECTIONS))
+    record, replies = read_selections(path)
+    assert record.names == ["coke can", "bin"] and record.vlm_label == "sim oracle" and replies == ["{...}"]
+    assert record.selection("base") == Selection({"coke can": [1], "bin": [2]}, "sim oracle", {"coke can": 0.9})
+    assert record.selection("wrist") == Selection({"coke can": [3], "bin": []}, "tracked", {})
+
+
+@pytest.mark.parametrize("text", ["not json", "[1, 2]", '{"names": 3, "views": {}}'])
+def test_a_bad_selections_json_is_a_value_error_naming_the_file(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "selections.json"
+    path.write_text(text)
+    with pytest.raises(ValueError, match="selections.json"):
+        read_selections(path)

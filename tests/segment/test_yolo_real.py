@@ -91,7 +91,7 @@ def test_train_predict_and_ground_with_a_real_model(export: Path, sim_world, tmp
     assert cli.main(["sim", "render", "--scenario", "distractors", "--k", "1", "--seed", "41", "--out", str(scene)]) == 0
     assert cli.main(["ground", "--scene", str(scene), "--segmenter", f"yolo:{best}", "--out", str(out),
                      "--crossview", "geometric"]) == 0
-    assert json.loads((out / "selections.json").read_text())["vlm"] == "sim oracle"
+    assert json.loads((out / "selections.json").read_text())["vlm_label"] == "sim oracle"
 
     # A missing weights file, a file that is no checkpoint, and a missing extra: one line each, exit 2.
     junk = tmp_path / "junk.pt"

@@ -350,8 +350,8 @@ class RegroundGate:
                 self.known.add(tid)
                 reasons.append(f"new object track {tid}" + (f" ({t.label})" if t.label else ""))
         for tid in sorted(self.selected):
-            t = tracker.tracks.get(tid)
-            if t is not None and t.missing == 0:
+            seen = tracker.tracks.get(tid)
+            if seen is not None and seen.missing == 0:
                 self._reported_missing.discard(tid)
                 continue
             if tid in self._reported_missing:

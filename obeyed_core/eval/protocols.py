@@ -188,5 +188,4 @@ def build_cells(*, policies: list[str], segmenters: list[str], vlm: str, groups:
                 cells += [Cell("grounding", s, "expert", seg, m, vlm) for m in ABLATION_MODES for s in ABLATION_SPECS]
             elif g == "runtime":
                 cells += [Cell("policy", RUNTIME_SPEC, p, seg, "none", vlm) for p in grounded]
-    seen: set[Cell] = set()
-    return [c for c in cells if not (c in seen or seen.add(c))]
+    return list(dict.fromkeys(cells))  # each cell once, in first-listed order

@@ -45,6 +45,9 @@ from obeyed_core.types import VIEWS
 Status = Literal["ok", "crashed", "corrupt", "recording"]
 #: What a damaged or foreign file raises while its summary or index is read.
 READ_ERRORS: tuple[type[BaseException], ...] = (McapError, ValueError, EOFError, struct.error, zlib.error)
+#: The same, and what the file system raises on the way.
+_OPEN_ERRORS: tuple[type[BaseException], ...] = (*READ_ERRORS, OSError)
+_CHECK_ERRORS: tuple[type[BaseException], ...] = (CorruptEpisode, *_OPEN_ERRORS)
 #: Channels every recorded step has.
 CORE_TOPICS: tuple[str, ...] = (
     *(f"/{v}/{k}" for v in VIEWS for k in ("rgb", "calibration")), "/tf", "/instruction", STEP_TOPIC,
@@ -124,7 +127,7 @@ def summarize_episode(path: str | Path) -> EpisodeSummary:
     path = Path(path)
     try:
         row = _row_from_summary(path)
-    except (*READ_ERRORS, OSError):
+    except _OPEN_ERRORS:
         row = None  # no usable summary: scan below
     try:
         with EpisodeReader(path) as ep:
@@ -136,7 +139,7 @@ def summarize_episode(path: str | Path) -> EpisodeSummary:
             status: Status = "ok" if ep.status == "ok" else "recording" if is_recording(path) else "crashed"
             return _summary_row(path, status, ep.meta, frames=len(ep),
                                 duration_s=ep.duration_s, outcome=ep.outcome, error="; ".join(ep.problems))
-    except (*READ_ERRORS, OSError) as e:
+    except _OPEN_ERRORS as e:
         return _summary_row(path, "corrupt", {}, error=f"{type(e).__name__}: {e}")
 
 
@@ -321,7 +324,7 @@ def check_episode(path: str | Path, *, recover: bool = False) -> CheckReport:
     path = Path(path)
     try:
         ep = EpisodeReader(path)
-    except (CorruptEpisode, *READ_ERRORS, OSError) as e:
+    except _CHECK_ERRORS as e:
         return CheckReport(path=path, ok=False, status="corrupt", problems=[f"{type(e).__name__}: {e}"])
     with ep:
         problems, topics = _check_reader(ep)

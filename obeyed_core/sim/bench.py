@@ -21,7 +21,7 @@ from obeyed_core.sim.world import Shader, SimWorld, WorldConfig
 DEFAULT_SIZES: tuple[tuple[int, int], ...] = ((720, 540), (360, 270))
 WARMUP = 3
 #: The scene measured: the heaviest distractor level (7 distractors + target), a fixed seed.
-BENCH_SCENARIO = {"protocol": "distractors", "k": 7, "seed": 0}
+BENCH_PROTOCOL, BENCH_K, BENCH_SEED = "distractors", 7, 0
 
 
 def _median_ms(fn: Callable[[], Any], n: int, warmup: int = WARMUP) -> float:
@@ -70,8 +70,7 @@ def bench_sim(
     w0, h0 = sizes[0]
     if world is None:
         world = SimWorld(WorldConfig(width=w0, height=h0, shader=shader))
-    sc = BENCH_SCENARIO
-    scenario = sample_scenario(str(sc["protocol"]), k=int(sc["k"]), seed=int(sc["seed"]))
+    scenario = sample_scenario(BENCH_PROTOCOL, k=BENCH_K, seed=BENCH_SEED)
     physics = _physics_ms(world, scenario)
     render: dict[str, float] = {}
     stages: dict[str, dict[str, float]] = {}

@@ -44,7 +44,7 @@ def _torchvision_installed() -> bool:
     return True
 
 
-def image_only_processor_class() -> type:
+def image_only_processor_class() -> type[Any]:
     """Qwen3VLProcessor without its video processor, for environments without torchvision.
 
     ProcessorMixin reads its sub-processors from the ``__init__`` signature, so the subclass signature

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from typing import Any
 
 from obeyed_core.vlm.parse import parse_names, parse_selection
 
@@ -28,7 +29,7 @@ def _median_ms(fn, repeats: int) -> float:  # noqa: ANN001
 
 
 def bench_parse(chars: int = 50_000, repeats: int = 5) -> dict:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for unit in UNITS:
         text = (unit * (chars // len(unit) + 1))[:chars]
         sel = _median_ms(lambda t=text: parse_selection(t, NAMES, range(1, 13)), repeats)

@@ -236,7 +236,7 @@ def test_a_bad_rle_is_422_with_the_reason_and_nothing_is_stored(client: TestClie
 
 
 def test_too_many_instances_or_too_big_a_body_is_refused(client: TestClient) -> None:
-    from app.annotate import MAX_BODY_BYTES, MAX_INSTANCES
+    from app.annotate_models import MAX_BODY_BYTES, MAX_INSTANCES
 
     one = instance_json(1, "object", "", masks(1)[0])
     many = [{**one, "id": k + 1} for k in range(MAX_INSTANCES + 1)]
@@ -267,7 +267,7 @@ def test_non_finite_numbers_in_a_body_get_a_plain_json_422(tmp_path: Path, raw: 
 
 
 def test_export_eta_comes_from_the_rate_since_the_first_report() -> None:
-    from app.annotate import _Job
+    from app.annotate_export import ExportJob as _Job
 
     job = _Job(id="j", out=Path("x"))
     assert job.json()["eta_s"] is None and job.json()["phase"] == "starting"

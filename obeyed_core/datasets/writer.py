@@ -30,16 +30,14 @@ from tqdm import tqdm
 from obeyed_core.datasets.catalog import LeRobotDataset, McapDataset
 from obeyed_core.datasets.lerobot import INDEX_COLUMNS, column_array
 from obeyed_core.datasets.source import DatasetError
-from obeyed_core.export.lerobot import (
-    _commit,
-    _VideoWriter,
+from obeyed_core.export.lerobot import _commit
+from obeyed_core.export.lerobot_stats import (
     auto_downsample_height_width,
     feature_stats,
     image_stats,
-    pick_encoder,
     sample_indices,
-    video_info,
 )
+from obeyed_core.export.lerobot_video import VideoWriter, pick_encoder, video_info
 from obeyed_core.record import EpisodeReader
 from obeyed_core.types import View
 
@@ -178,7 +176,7 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
     ep_stats: list[dict[str, dict[str, np.ndarray]]] = []
     tables: list[pa.Table] = []
     shapes: dict[str, tuple[int, int, int]] = {}
-    writers: dict[str, _VideoWriter] = {}
+    writers: dict[str, VideoWriter] = {}
     frames_so_far = 0
     total = sum(e.length for e in folder.episodes)
     try:
@@ -201,7 +199,7 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
                             rel = (V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0) if v3 else
                                    V21_VIDEO.format(episode_chunk=info.index // CHUNKS_SIZE, video_key=key,
                                                     episode_index=info.index))
-                            writers[key] = _VideoWriter(tmp / rel, encoder, fps, img.shape[0], img.shape[1])
+                            writers[key] = VideoWriter(tmp / rel, encoder, fps, img.shape[0], img.shape[1])
                         writers[key].add(img)
                         if i in wanted:
                             picks[key].append(auto_downsample_height_width(np.transpose(img, (2, 0, 1))))
@@ -240,7 +238,7 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
     return {"episodes": len(ep_rows), "frames": frames_so_far, "tasks": len(tasks)}
 
 
-def _close_all(writers: dict[str, _VideoWriter]) -> None:
+def _close_all(writers: dict[str, VideoWriter]) -> None:
     """Close and forget every open video writer."""
     while writers:
         writers.popitem()[1].close()

@@ -37,16 +37,22 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from fractions import Fraction
 from pathlib import Path
 from typing import Any, Literal
 
-import av
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from obeyed_core.export.lerobot_stats import (
+    auto_downsample_height_width,
+    feature_stats,
+    image_stats,
+    sample_indices,
+    serialize_stats,
+)
+from obeyed_core.export.lerobot_video import VideoWriter, pick_encoder, video_info
 from obeyed_core.record import EpisodeReader, list_episodes
 from obeyed_core.record import foxglove as fg
 from obeyed_core.types import View
@@ -80,16 +86,7 @@ RAW_KEYS: dict[str, tuple[View, str]] = {
     "observation.images.base_rgb": ("base", "rgb"),
     "observation.images.wrist_rgb": ("wrist", "rgb"),
 }
-#: Encoders tried by video_codec="auto": lerobot's default first, then H.264 (readers accept both).
-AUTO_CODECS: tuple[str, ...] = ("libsvtav1", "libx264", "libopenh264")
-CODEC_ALIASES: dict[str, str] = {"av1": "libsvtav1", "h264": "libx264", "hevc": "libx265"}
-#: lerobot's encode_video_frames defaults (g=2 keeps random access cheap for training-time decoding).
-ENCODER_OPTIONS: dict[str, dict[str, str]] = {
-    "libsvtav1": {"g": "2", "crf": "30"},
-    "libx264": {"g": "2", "crf": "30"},
-    "libx265": {"g": "2", "crf": "30"},
-    "libopenh264": {"g": "2"},
-}
+
 
 
 def image_keys(views: Views) -> dict[str, tuple[View, str]]:
@@ -101,61 +98,6 @@ def image_keys(views: Views) -> dict[str, tuple[View, str]]:
     if views == "both":
         return {**GROUNDED_KEYS, **RAW_KEYS}
     raise ValueError(f"views must be grounded, raw or both, not {views!r}")
-
-
-def pick_encoder(video_codec: str = "auto") -> str:
-    """The PyAV encoder name for `video_codec` ("auto", "av1"/"libsvtav1", "h264"/"libx264", ...)."""
-    wanted = AUTO_CODECS if video_codec == "auto" else (CODEC_ALIASES.get(video_codec, video_codec),)
-    for name in wanted:
-        try:
-            av.codec.Codec(name, "w")
-        except (av.codec.codec.UnknownCodecError, ValueError):
-            continue
-        return name
-    raise RuntimeError(f"no usable video encoder for {video_codec!r} in this PyAV build (tried {', '.join(wanted)})")
-
-
-# --- lerobot's statistics (lerobot/datasets/compute_stats.py, 0.3.x) ---------------------------------------
-def estimate_num_samples(dataset_len: int, min_num_samples: int = 100, max_num_samples: int = 10_000,
-                         power: float = 0.75) -> int:
-    if dataset_len < min_num_samples:
-        min_num_samples = dataset_len
-    return max(min_num_samples, min(int(dataset_len**power), max_num_samples))
-
-
-def sample_indices(data_len: int) -> list[int]:
-    """Frames whose images enter the image statistics (all of them up to 100 frames)."""
-    num_samples = estimate_num_samples(data_len)
-    return np.round(np.linspace(0, data_len - 1, num_samples)).astype(int).tolist()
-
-
-def auto_downsample_height_width(img: np.ndarray, target_size: int = 150, max_size_threshold: int = 300) -> np.ndarray:
-    """C x H x W image strided down to ~`target_size` px, as lerobot does before image statistics."""
-    _, height, width = img.shape
-    if max(width, height) < max_size_threshold:
-        return img
-    factor = int(width / target_size) if width > height else int(height / target_size)
-    return img[:, ::factor, ::factor]
-
-
-def feature_stats(array: np.ndarray, axis: int | tuple[int, ...], keepdims: bool) -> dict[str, np.ndarray]:
-    return {
-        "min": np.min(array, axis=axis, keepdims=keepdims),
-        "max": np.max(array, axis=axis, keepdims=keepdims),
-        "mean": np.mean(array, axis=axis, keepdims=keepdims),
-        "std": np.std(array, axis=axis, keepdims=keepdims),
-        "count": np.array([len(array)]),
-    }
-
-
-def image_stats(images: np.ndarray) -> dict[str, np.ndarray]:
-    """N x C x H x W uint8 -> per-channel stats of shape [C][1][1] in 0..1 (count stays [N])."""
-    st = feature_stats(images, axis=(0, 2, 3), keepdims=True)
-    return {k: v if k == "count" else np.squeeze(v / 255.0, axis=0) for k, v in st.items()}
-
-
-def _serialize(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
-    return {f: {k: np.asarray(v).tolist() for k, v in st.items()} for f, st in stats.items()}
 
 
 # --- report -------------------------------------------------------------------------------------------------
@@ -273,12 +215,12 @@ def _plan_episode(path: Path, keys: dict[str, tuple[View, str]]) -> _Plan | Skip
         task = (first.instruction or str(ep.meta.get("instruction", ""))).strip()
         if not task:
             return SkippedEpisode(path, "no instruction (the task of a LeRobot episode)")
-        shapes = {}
+        shapes: dict[str, tuple[int, int, int]] = {}
         for key, (view, layer) in keys.items():
             img = getattr(first.view(view), layer)
             if img is None or img.ndim != 3 or img.shape[2] != 3:
                 return SkippedEpisode(path, f"{key}: not an RGB image")
-            shapes[key] = tuple(int(s) for s in img.shape)
+            shapes[key] = (int(img.shape[0]), int(img.shape[1]), 3)
         grounding = (first.grounding.vlm_label if first.grounding is not None else "") if any(
             layer == "grounded" for _, layer in keys.values()) else ""
         stamps = ep.stamps[:n]
@@ -288,46 +230,6 @@ def _plan_episode(path: Path, keys: dict[str, tuple[View, str]]) -> _Plan | Skip
 
 
 # --- writing -----------------------------------------------------------------------------------------------
-class _VideoWriter:
-    """One mp4 per image key per episode, frame i at pts i / fps (what lerobot's timestamp decoding expects)."""
-
-    def __init__(self, path: Path, encoder: str, fps: int, height: int, width: int) -> None:
-        if height % 2 or width % 2:
-            raise ValueError(f"{path.name}: yuv420p video needs even image sizes, got {width}x{height}")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._out = av.open(str(path), "w")
-        self._stream = self._out.add_stream(encoder, rate=fps, options=dict(ENCODER_OPTIONS.get(encoder, {})))
-        self._stream.pix_fmt = "yuv420p"
-        self._stream.width, self._stream.height = width, height
-        self._stream.codec_context.time_base = Fraction(1, fps)
-        self._next = 0
-
-    def add(self, rgb: np.ndarray) -> None:
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        frame.pts, frame.time_base = self._next, self._stream.codec_context.time_base
-        self._next += 1
-        for packet in self._stream.encode(frame):
-            self._out.mux(packet)
-
-    def close(self) -> None:
-        for packet in self._stream.encode():
-            self._out.mux(packet)
-        self._out.close()
-
-
-def video_info(path: Path) -> dict[str, Any]:
-    """The `info` block lerobot's get_video_info writes for a video feature, read back from the file."""
-    with av.open(str(path)) as f:
-        s = f.streams.video[0]
-        pix_fmt = s.codec_context.pix_fmt or s.format.name
-        channels = 1 if "gray" in pix_fmt else 4 if ("rgba" in pix_fmt or "yuva" in pix_fmt) else 3
-        return {
-            "video.height": s.height, "video.width": s.width, "video.codec": s.codec.canonical_name,
-            "video.pix_fmt": pix_fmt, "video.is_depth_map": False, "video.fps": int(s.base_rate),
-            "video.channels": channels, "has_audio": len(f.streams.audio) > 0,
-        }  # fmt: skip
-
-
 def _arrow_schema() -> pa.Schema:
     """Parquet columns in feature order, with the `huggingface` metadata datasets' to_parquet embeds."""
     vec = pa.list_(pa.float32(), STATE_DIM)
@@ -383,7 +285,7 @@ def _write_episode(root: Path, plan: _Plan, episode_index: int, first_index: int
     for key in keys:
         h, w, _ = plan.shapes[key]
         path = root / VIDEO_PATH.format(episode_chunk=chunk, video_key=key, episode_index=episode_index)
-        writers[key] = _VideoWriter(path, encoder, fps, h, w)
+        writers[key] = VideoWriter(path, encoder, fps, h, w)
     sampled = sample_indices(n)
     picks: dict[str, list[np.ndarray]] = {key: [] for key in keys}
     wanted = set(sampled)
@@ -427,7 +329,7 @@ def _write_episode(root: Path, plan: _Plan, episode_index: int, first_index: int
         stats[key] = image_stats(np.stack(picks[key]))
     for name, _ in INDEX_FEATURES:
         stats[name] = feature_stats(columns[name], axis=0, keepdims=True)
-    return {"episode_index": episode_index, "stats": _serialize(stats)}
+    return {"episode_index": episode_index, "stats": serialize_stats(stats)}
 
 
 def _prepare_out(out: Path, overwrite: bool) -> Path:
@@ -486,69 +388,19 @@ def export_lerobot(
     t0 = time.perf_counter()
     src, out = Path(episodes_dir), Path(out)
     keys = image_keys(views)
-    if int(fps) != fps or fps <= 0:
-        raise ValueError(f"fps must be a positive integer, got {fps}")
-    fps = int(fps)
+    fps = _check_fps(fps)
     if src.resolve() == out.resolve() or out.resolve() in src.resolve().parents:
         raise ValueError(f"the dataset folder {out} must not contain the episodes folder {src}")
     encoder = pick_encoder(video_codec)
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner for every video otherwise
-
-    summaries = list_episodes(src)
-    if not summaries:
-        raise FileNotFoundError(f"no episodes (*.mcap) in {src}")
-    plans: list[_Plan] = []
-    skipped: list[SkippedEpisode] = []
-    for s in summaries:
-        p = _plan_episode(s.path, keys)
-        (plans if isinstance(p, _Plan) else skipped).append(p)  # type: ignore[arg-type]
-    warnings: list[str] = []
-    if plans:
-        ref = plans[0].shapes
-        for p in plans[1:]:
-            if p.shapes != ref:
-                skipped.append(SkippedEpisode(p.source, f"image sizes {p.shapes} differ from the first episode's "
-                                                        f"{ref} (one LeRobot dataset has one shape per key)"))
-        plans = [p for p in plans if p.shapes == ref]
-    for sk in skipped:
-        log.warning("export lerobot: skipping %s: %s", sk.path, sk.reason)
-        print(f"export lerobot: skipped {sk.path.name}: {sk.reason}", file=sys.stderr)
-    if not plans:
-        raise ValueError(f"nothing to export from {src}: "
-                         + "; ".join(f"{s.path.name}: {s.reason}" for s in skipped))
-    for p in plans:
-        if p.period_s > 0 and abs(p.period_s * fps - 1.0) > 0.1:
-            warnings.append(f"{p.source.name} steps every {p.period_s:.3f} s but is exported at {fps} fps")
+    plans, skipped, warnings = _plan_episodes(src, keys, fps)
 
     tmp = _prepare_out(out, overwrite)
-    tasks: list[str] = []
-    exported: list[ExportedEpisode] = []
-    stats_rows: list[dict[str, Any]] = []
     try:
-        with tqdm(total=sum(p.frames for p in plans), unit="frame", desc="export lerobot",
-                  disable=not progress) as bar:
-            index = 0
-            for ei, p in enumerate(plans):
-                if p.task not in tasks:
-                    tasks.append(p.task)
-                stats_rows.append(_write_episode(tmp, p, ei, index, tasks.index(p.task), keys, encoder, fps, bar))
-                index += p.frames
-                exported.append(ExportedEpisode(ei, p.source, p.frames, p.task, p.recovered, p.dropped_trailing,
-                                                p.grounding))
+        tasks, exported, stats_rows = _write_episodes(tmp, plans, keys, encoder, fps, progress)
         infos = {k: video_info(tmp / VIDEO_PATH.format(episode_chunk=0, video_key=k, episode_index=0)) for k in keys}
-        n_eps = len(exported)
-        info = {
-            "codebase_version": CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": n_eps,
-            "total_frames": index, "total_tasks": len(tasks), "total_videos": n_eps * len(keys),
-            "total_chunks": math.ceil(n_eps / CHUNKS_SIZE), "chunks_size": CHUNKS_SIZE, "fps": fps,
-            "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH,
-            "features": _features(keys, plans[0].shapes, infos),
-        }  # fmt: skip
-        _json(tmp / INFO_PATH, info)
-        _jsonl(tmp / TASKS_PATH, [{"task_index": i, "task": t} for i, t in enumerate(tasks)])
-        _jsonl(tmp / EPISODES_PATH, [{"episode_index": e.episode_index, "tasks": [e.task], "length": e.frames}
-                                     for e in exported])
-        _jsonl(tmp / EPISODES_STATS_PATH, stats_rows)
+        _write_meta(tmp, _info(keys, plans[0].shapes, infos, exported, tasks, fps, robot_type), tasks, exported,
+                    stats_rows)
         _json(tmp / PROVENANCE_PATH, {
             "exporter": "obeyed-studio export lerobot", "views": views, "video_keys": list(keys),
             "encoder": encoder, "repo_id": repo_id,
@@ -568,3 +420,85 @@ def export_lerobot(
     if progress:
         print(report.text(), file=sys.stderr)
     return report
+
+
+def _check_fps(fps: float) -> int:
+    if int(fps) != fps or fps <= 0:
+        raise ValueError(f"fps must be a positive integer, got {fps}")
+    return int(fps)
+
+
+def _plan_episodes(src: Path, keys: dict[str, tuple[View, str]],
+                   fps: int) -> tuple[list[_Plan], list[SkippedEpisode], list[str]]:
+    """The episodes to export (one image shape per key, as the first's), the skipped ones with the reason
+    (each logged and printed), and warnings; ValueError when nothing is left to export."""
+    summaries = list_episodes(src)
+    if not summaries:
+        raise FileNotFoundError(f"no episodes (*.mcap) in {src}")
+    plans: list[_Plan] = []
+    skipped: list[SkippedEpisode] = []
+    for s in summaries:
+        p = _plan_episode(s.path, keys)
+        if isinstance(p, _Plan):
+            plans.append(p)
+        else:
+            skipped.append(p)
+    if plans:
+        ref = plans[0].shapes
+        for p in plans[1:]:
+            if p.shapes != ref:
+                skipped.append(SkippedEpisode(p.source, f"image sizes {p.shapes} differ from the first episode's "
+                                                        f"{ref} (one LeRobot dataset has one shape per key)"))
+        plans = [p for p in plans if p.shapes == ref]
+    for sk in skipped:
+        log.warning("export lerobot: skipping %s: %s", sk.path, sk.reason)
+        print(f"export lerobot: skipped {sk.path.name}: {sk.reason}", file=sys.stderr)
+    if not plans:
+        raise ValueError(f"nothing to export from {src}: "
+                         + "; ".join(f"{s.path.name}: {s.reason}" for s in skipped))
+    warnings = [f"{p.source.name} steps every {p.period_s:.3f} s but is exported at {fps} fps"
+                for p in plans if p.period_s > 0 and abs(p.period_s * fps - 1.0) > 0.1]
+    return plans, skipped, warnings
+
+
+def _write_episodes(tmp: Path, plans: list[_Plan], keys: dict[str, tuple[View, str]], encoder: str, fps: int,
+                    progress: bool) -> tuple[list[str], list[ExportedEpisode], list[dict[str, Any]]]:
+    """Each plan's parquet and videos under `tmp`: the tasks in first-seen order, the exported episodes
+    and their statistics rows."""
+    tasks: list[str] = []
+    exported: list[ExportedEpisode] = []
+    stats_rows: list[dict[str, Any]] = []
+    with tqdm(total=sum(p.frames for p in plans), unit="frame", desc="export lerobot",
+              disable=not progress) as bar:
+        index = 0
+        for ei, p in enumerate(plans):
+            if p.task not in tasks:
+                tasks.append(p.task)
+            stats_rows.append(_write_episode(tmp, p, ei, index, tasks.index(p.task), keys, encoder, fps, bar))
+            index += p.frames
+            exported.append(ExportedEpisode(ei, p.source, p.frames, p.task, p.recovered, p.dropped_trailing,
+                                            p.grounding))
+    return tasks, exported, stats_rows
+
+
+def _info(keys: dict[str, tuple[View, str]], shapes: dict[str, tuple[int, int, int]],
+          infos: dict[str, dict[str, Any]], exported: list[ExportedEpisode], tasks: list[str], fps: int,
+          robot_type: str) -> dict[str, Any]:
+    """meta/info.json as lerobot 0.3 writes it."""
+    n_eps = len(exported)
+    return {
+        "codebase_version": CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": n_eps,
+        "total_frames": sum(e.frames for e in exported), "total_tasks": len(tasks),
+        "total_videos": n_eps * len(keys), "total_chunks": math.ceil(n_eps / CHUNKS_SIZE),
+        "chunks_size": CHUNKS_SIZE, "fps": fps, "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH,
+        "video_path": VIDEO_PATH, "features": _features(keys, shapes, infos),
+    }  # fmt: skip
+
+
+def _write_meta(tmp: Path, info: dict[str, Any], tasks: list[str], exported: list[ExportedEpisode],
+                stats_rows: list[dict[str, Any]]) -> None:
+    _json(tmp / INFO_PATH, info)
+    _jsonl(tmp / TASKS_PATH, [{"task_index": i, "task": t} for i, t in enumerate(tasks)])
+    _jsonl(tmp / EPISODES_PATH, [{"episode_index": e.episode_index, "tasks": [e.task], "length": e.frames}
+                                 for e in exported])
+    _jsonl(tmp / EPISODES_STATS_PATH, stats_rows)

@@ -17,6 +17,7 @@ import pytest
 
 from obeyed_core.export import lerobot as lr
 from obeyed_core.export.lerobot import export_lerobot
+from obeyed_core.export.lerobot_video import AUTO_CODECS
 from obeyed_core.pipeline import PerceptionGrounder
 from obeyed_core.record import EpisodeReader, EpisodeRecorder, check_episode
 from obeyed_core.types import CameraFrame, Observation, SegInfo
@@ -280,7 +281,7 @@ def test_nothing_to_export_is_an_error(tmp_path: Path) -> None:
 
 
 def test_encoder_choice() -> None:
-    assert lr.pick_encoder("auto") in lr.AUTO_CODECS
+    assert lr.pick_encoder("auto") in AUTO_CODECS
     assert lr.pick_encoder("h264") == "libx264"
     with pytest.raises(RuntimeError, match="no usable video encoder"):
         lr.pick_encoder("no-such-codec")

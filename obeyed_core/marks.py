@@ -121,9 +121,6 @@ def draw_marks(
     out = rgb.copy()
     h, w = out.shape[:2]
     scale, thickness = _text_metrics(h, w)
-    kern = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * st.outline_px + 1,) * 2)
-    kern_hl = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * st.highlight_outline_px + 1,) * 2)
-
     items: list[tuple[int, tuple[int, int, int, int], np.ndarray]] = []
     for i, mask in enumerate(proposals.masks.astype(bool, copy=False)):
         box = _bbox(mask)
@@ -131,30 +128,12 @@ def draw_marks(
             items.append((i + 1, box, mask))
     # Normal marks first, highlighted ones on top.
     items.sort(key=lambda it: it[0] in hl)
-
-    grow = st.highlight_outline_px + 1
+    kerns = {emph: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)
+             for emph, px in ((False, st.outline_px), (True, st.highlight_outline_px))}
     for mark, box, mask in items:
         emph = mark in hl
-        alpha = st.highlight_fill_alpha if emph else st.fill_alpha
-        # Grow the box so the erosion sees the mask's edge; crop edges then coincide only with image edges.
-        x0, y0, x1, y1 = (
-            max(0, box[0] - grow),
-            max(0, box[1] - grow),
-            min(w, box[2] + grow),
-            min(h, box[3] + grow),
-        )
-        m = mask[y0:y1, x0:x1]
-        roi = out[y0:y1, x0:x1]
-        solid = np.empty_like(roi)
-        solid[:] = mark_color(mark)
-        # Blend the whole box in C, then keep the blend only on mask pixels (no per-pixel fancy indexing).
-        m8 = m.view(np.uint8)
-        cv2.copyTo(cv2.addWeighted(roi, 1.0 - alpha, solid, alpha, 0.0), m8, roi)
-        # Inner outline = mask minus its erosion; the border is treated as inside so masks cut by the image
-        # edge get no outline along it (the edge is not the object's boundary).
-        inner = cv2.erode(m8, kern_hl if emph else kern, borderType=cv2.BORDER_REPLICATE)
-        cv2.copyTo(solid, cv2.subtract(m8, inner), roi)
-
+        _fill_and_outline(out, mark, box, mask, st.highlight_fill_alpha if emph else st.fill_alpha, kerns[emph],
+                          grow=st.highlight_outline_px + 1)
     for mark, box, mask in items:
         pos = _label_position(mask, box)
         assert pos is not None  # items hold non-empty masks only
@@ -166,6 +145,26 @@ def draw_marks(
             out, text, pos, scale=scale, thickness=thickness, box_color=box_color, box_alpha=box_alpha
         )
     return out
+
+
+def _fill_and_outline(out: np.ndarray, mark: int, box: tuple[int, int, int, int], mask: np.ndarray, alpha: float,
+                      kern: np.ndarray, *, grow: int) -> None:
+    """Blend mark `mark`'s colour into `out` over `mask` at `alpha` and draw its inner outline (width of
+    `kern`), working inside `box` grown by `grow` px only."""
+    h, w = out.shape[:2]
+    # Grow the box so the erosion sees the mask's edge; crop edges then coincide only with image edges.
+    x0, y0, x1, y1 = max(0, box[0] - grow), max(0, box[1] - grow), min(w, box[2] + grow), min(h, box[3] + grow)
+    m = mask[y0:y1, x0:x1]
+    roi = out[y0:y1, x0:x1]
+    solid = np.empty_like(roi)
+    solid[:] = mark_color(mark)
+    # Blend the whole box in C, then keep the blend only on mask pixels (no per-pixel fancy indexing).
+    m8 = m.view(np.uint8)
+    cv2.copyTo(cv2.addWeighted(roi, 1.0 - alpha, solid, alpha, 0.0), m8, roi)
+    # Inner outline = mask minus its erosion; the border is treated as inside so masks cut by the image
+    # edge get no outline along it (the edge is not the object's boundary).
+    inner = cv2.erode(m8, kern, borderType=cv2.BORDER_REPLICATE)
+    cv2.copyTo(solid, cv2.subtract(m8, inner), roi)
 
 
 def masked_crop(

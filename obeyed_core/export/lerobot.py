@@ -24,6 +24,10 @@ task = the instruction. Only finished recordings: crashed `.part` files are skip
 `obeyed episodes check --recover` first; recovered files are finished files and are exported, flagged
 in the report). Trailing steps without an action (a final observation) are dropped; an episode with an
 action missing mid-way is skipped.
+
+Why one module of ~500 lines: it is one file format's writer (plan each episode, write its parquet and
+videos, then the meta files) and the path templates, feature names and report are shared by all three
+steps; lerobot's statistics and video files, which the dataset writer also uses, are modules of their own.
 """
 
 from __future__ import annotations

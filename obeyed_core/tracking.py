@@ -356,11 +356,11 @@ class RegroundGate:
                 continue
             if tid in self._reported_missing:
                 continue
-            if t is None:
+            if seen is None:
                 self._reported_missing.add(tid)
                 reasons.append(f"task object track {tid} lost")
-            elif t.missing >= self.confirm and not t.occluded:
+            elif seen.missing >= self.confirm and not seen.occluded:
                 self._reported_missing.add(tid)
-                label = f" ({t.label})" if t.label else ""
-                reasons.append(f"task object track {tid}{label} missing for {t.missing} cycles")
+                label = f" ({seen.label})" if seen.label else ""
+                reasons.append(f"task object track {tid}{label} missing for {seen.missing} cycles")
         return bool(reasons), "; ".join(reasons)

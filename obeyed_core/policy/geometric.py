@@ -34,6 +34,11 @@ MIN_POINTS = 150
 WRIST_PREFERRED_POINTS = 1500
 #: A mask reaching this close (px) to the image border is cut off by it: its points are only part of the object.
 BORDER_PX = 2
+#: Points this close (m) below the top are the object's top face (a lid, a seal strip), seen whole from above.
+TOP_FACE_DEPTH = 0.015
+#: A top face this elongated (ratio of its spreads) gives the grasp axis; a rounder one (a cap) leaves it
+#: to the walls at grasp height.
+TOP_FACE_ELONGATION = 1.3
 #: Estimate sources, worst first: one replaces the current estimate only when it is at least as good.
 SOURCE_RANK = {"wrist-clipped": 0, "base": 1, "wrist": 2}
 
@@ -96,10 +101,24 @@ def estimate_target(points: np.ndarray, source: str) -> TargetEstimate | None:
     core = upper if len(upper) >= 30 else points
     cx, cy = (float(v) for v in np.median(core[:, :2], axis=0))
     xy = (band if len(band) >= 30 else core)[:, :2] - [cx, cy]
-    evals, evecs = np.linalg.eigh(np.cov(xy.T) + 1e-9 * np.eye(2))
-    minor = evecs[:, 0]  # smallest spread: the narrow side, across which the fingers close
-    width = float(4.0 * math.sqrt(max(evals[0], 0.0)))
+    minor = _narrow_axis(points[z >= top - TOP_FACE_DEPTH, :2] - [cx, cy]) or _narrow_axis(xy, 1.0)
+    assert minor is not None  # an elongation of 1 is always met
+    width = float(4.0 * np.std(xy @ np.asarray(minor)))
     return TargetEstimate(cx, cy, top, math.atan2(minor[1], minor[0]), width, source)
+
+
+def _narrow_axis(xy: np.ndarray, min_elongation: float = TOP_FACE_ELONGATION) -> tuple[float, float] | None:
+    """The direction of smallest spread of `xy` (N x 2), or None when the points are too few or too round.
+
+    A lid or a bag's seal, the whole of it seen from any side, gives the axis directly; the walls at grasp
+    height do not when the camera looks at an end: then the one wall in view runs across the object.
+    """
+    if len(xy) < 30:
+        return None
+    evals, evecs = np.linalg.eigh(np.cov(xy.T) + 1e-9 * np.eye(2))
+    if math.sqrt(max(evals[1], 0.0) / max(evals[0], 1e-12)) < min_elongation:
+        return None
+    return float(evecs[0, 0]), float(evecs[1, 0])
 
 
 def pick_estimate(wrist: np.ndarray, wrist_clipped: bool, base: np.ndarray) -> TargetEstimate | None:

@@ -41,6 +41,19 @@ def test_estimate_target_finds_centre_top_and_narrow_axis() -> None:
     assert estimate_target(pts[:10], "test") is None  # too few points to trust
 
 
+def test_a_tin_seen_end_on_is_grasped_across_its_narrow_side() -> None:
+    # A 10 x 6 cm tin, 8.5 cm tall, long side along world x, as the base camera sees it from the +x end:
+    # the whole lid from above and the end wall facing the camera, nothing of the long walls. The wall is
+    # all there is at grasp height, and it runs along y: reading the axis there closed the fingers across
+    # the 10 cm length, wider than the gripper opens (distractors k=7 seed 20019).
+    rng = np.random.default_rng(3)
+    lid = np.column_stack([rng.uniform(-0.05, 0.05, 600), rng.uniform(-0.03, 0.03, 600), np.full(600, 0.085)])
+    end = np.column_stack([np.full(900, 0.05), rng.uniform(-0.03, 0.03, 900), rng.uniform(0.0, 0.085, 900)])
+    est = estimate_target(np.concatenate([lid, end]) + [0.6, -0.1, 0.0], "base")
+    assert est is not None
+    assert abs(abs(np.sin(est.yaw)) - 1.0) < 0.02, np.degrees(est.yaw)  # closing along y, the 6 cm side
+
+
 def _bottle(rng: np.random.Generator, n: int, top: float) -> np.ndarray:
     """Surface points of a 6.5 cm round bottle at (0.68, 0.19) from the table up to `top`."""
     a = rng.uniform(0, 2 * np.pi, n)

@@ -175,21 +175,18 @@ class PerceivedWorld:
         return np.array([self.estimate.x, self.estimate.y, self.lifted_z])
 
 
-def _planner_class():  # noqa: ANN202
-    class PerceivedPlanner(PickPlacePlanner):
-        """The expert's planner, with travel heights that also clear objects the policy cannot see."""
+class PerceivedPlanner(PickPlacePlanner):
+    """The expert's planner, with travel heights that also clear objects the policy cannot see."""
 
-        def _travel_z(self) -> float:
-            return max(super()._travel_z(), self._clear(UNSEEN_CLEARANCE_TOP))
+    def _travel_z(self) -> float:
+        return max(super()._travel_z(), self._clear(UNSEEN_CLEARANCE_TOP))
 
-        def _carry_z(self, grasp_height: float) -> float:
-            return max(super()._carry_z(grasp_height), UNSEEN_CLEARANCE_TOP + 0.07 + grasp_height)
+    def _carry_z(self, grasp_height: float) -> float:
+        return max(super()._carry_z(grasp_height), UNSEEN_CLEARANCE_TOP + 0.07 + grasp_height)
 
-        @staticmethod
-        def _clear(top: float) -> float:
-            return top + CLEARANCE + FINGER_TIP_BELOW_TCP
-
-    return PerceivedPlanner
+    @staticmethod
+    def _clear(top: float) -> float:
+        return top + CLEARANCE + FINGER_TIP_BELOW_TCP
 
 
 class GroundedGeometricPolicy:
@@ -209,7 +206,7 @@ class GroundedGeometricPolicy:
         self.abstained = False
         self.reason = ""
         self.info: dict = {}
-        self._planner = None
+        self._planner: PerceivedPlanner | None = None
         self._world: PerceivedWorld | None = None
         self._instruction = ""
 
@@ -225,7 +222,7 @@ class GroundedGeometricPolicy:
 
     def reset(self, context: EpisodeContext) -> None:
         self._instruction = context.instruction
-        self._planner = _planner_class()(control_hz=context.control_hz)
+        self._planner = PerceivedPlanner(control_hz=context.control_hz)
         self._world = None
         self.done = self.abstained = False
         self.reason = ""

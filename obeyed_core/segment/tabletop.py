@@ -1,10 +1,10 @@
 """A weight-free RGB-D segmenter: whatever sticks out of the table plane is an object (or the robot).
 
 Steps: back-project the depth; fit the table plane by RANSAC (preferring planes that are horizontal in the
-world); keep pixels more than `min_height` above it; open away speckle; cut the mask along depth
-discontinuities so objects that touch in the image but lie at different depths separate; take 4-connected
-components; and, when the joint angles are given, project the UR10e's link capsules into the image and call
-the components mostly covered by them `robot_arm` (merged into one proposal, listed last).
+world); keep pixels more than `min_height` above it; when the joint angles are given, take out as
+`robot_arm` (one proposal, listed last) the pixels whose 3D point lies within `robot_margin` of the robot;
+open away speckle; cut the rest along depth discontinuities so objects that touch in the image but lie at
+different depths separate; take 4-connected components.
 """
 
 from __future__ import annotations
@@ -16,11 +16,16 @@ import cv2
 import numpy as np
 
 from obeyed_core.geometry.camera import backproject, project
+from obeyed_core.segment.robot_solids import Capsule, capsule_distance, ur10e_distance
 from obeyed_core.types import CameraFrame, ProposalClass, Proposals
 
-Capsule = tuple[np.ndarray, np.ndarray, float]  # (p0 world, p1 world, radius m)
 #: (q6 joint angles, gripper command in [0, 1] with 1 = closed) -> world capsules of arm and gripper.
 CapsuleFn = Callable[[np.ndarray, float], Sequence[Capsule]]
+#: (N x 3 world points, q6 joint angles) -> distance (m) of each point from the robot's surface.
+RobotDistanceFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+__all__ = ["Capsule", "CapsuleFn", "Plane", "RobotDistanceFn", "TabletopSegmenter", "capsule_distance",
+           "capsule_mask", "fit_plane_ransac"]
 
 
 @dataclass(frozen=True)
@@ -151,19 +156,6 @@ def capsule_mask(
     return out > 0
 
 
-def capsule_distance(points: np.ndarray, capsules: Sequence[Capsule]) -> np.ndarray:
-    """Distance (m) from each of N x 3 world points to the nearest capsule surface (negative inside one)."""
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    best = np.full(len(pts), np.inf)
-    for p0, p1, r in capsules:
-        a, b = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
-        ab = b - a
-        t = np.clip((pts - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) - float(r)
-        np.minimum(best, d, out=best)
-    return best
-
-
 def _ur10e_capsules(q6: np.ndarray, gripper: float) -> Sequence[Capsule]:
     """The UR10e + 2F-85 capsules; the gripper command maps to finger travel (0 open .. stroke closed)."""
     from obeyed_core.robot.capsules import link_capsules  # numpy only, but not needed until a frame comes
@@ -177,9 +169,11 @@ class TabletopSegmenter:
     """Plane + connected components on RGB-D, robot from joint angles. No weights; needs metric depth.
 
     The robot is told apart in 3D, not in the image: a pixel is the robot when its back-projected point lies
-    within `robot_margin` of one of the arm's or gripper's capsules (posed by the joint angles). An object
-    the gripper holds, or one the arm passes over, shares image area with the capsules' projection but not
-    their volume, so it stays an object of its own.
+    within `robot_margin` of the arm or gripper (posed by the joint angles). An object the gripper holds, or
+    one the arm passes over, shares image area with the robot's projection but not its volume, so it stays
+    an object of its own. The capsules say where in the image to look; the distance is measured to the
+    robot's solids (`robot_solids.ur10e_distance`), since a capsule around the palm box would swallow
+    the top of a held object.
 
     Args:
         min_height: metres above the table for a pixel to count as an object (1 cm).
@@ -190,6 +184,8 @@ class TabletopSegmenter:
         robot_search: metres added to every capsule radius for the image region where robot points are
             looked for (only those pixels are back-projected and measured).
         capsules: (q6, gripper command 0..1) -> capsules; default `obeyed_core.robot.capsules.link_capsules`.
+        robot_distance: (points, q6) -> metres from the robot; default the UR10e's solids when `capsules`
+            is the default, else the distance to `capsules`.
     """
 
     min_height: float = 0.01
@@ -203,6 +199,7 @@ class TabletopSegmenter:
     robot_margin: float = 0.01
     robot_search: float = 0.03
     capsules: CapsuleFn | None = None
+    robot_distance: RobotDistanceFn | None = None
     seed: int = 0
     name: str = "tabletop"
     last_plane: Plane | None = field(default=None, init=False)
@@ -281,7 +278,14 @@ class TabletopSegmenter:
         search &= valid & grid
         near = np.zeros((h, w), bool)
         if search.any():
-            near[search] = capsule_distance(backproject(depth, frame.K, T, search), caps) < self.robot_margin
+            pts = backproject(depth, frame.K, T, search)
+            if self.robot_distance is not None:
+                dist = self.robot_distance(pts, qa[:6])
+            elif self.capsules is not None:
+                dist = capsule_distance(pts, caps)
+            else:
+                dist = ur10e_distance(pts, qa[:6])
+            near[search] = dist < self.robot_margin
         near = np.repeat(np.repeat(near[::2, ::2], 2, axis=0), 2, axis=1)[:h, :w]
         return near & valid
 

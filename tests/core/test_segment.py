@@ -204,22 +204,31 @@ def test_tabletop_labels_the_robot_from_capsules(scene: tuple[CameraFrame, np.nd
         assert _best_iou(ids == k, p.masks[:3])[0] > 0.8
 
 
-def test_tabletop_uses_the_ur10e_capsules_by_default(
+def test_tabletop_uses_the_ur10e_capsules_and_solids_by_default(
     scene: tuple[CameraFrame, np.ndarray], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from obeyed_core.robot import capsules
+    from obeyed_core.segment import tabletop
+    from obeyed_core.segment.robot_solids import capsule_distance
 
     calls: list[tuple[np.ndarray, float]] = []
+    measured: list[np.ndarray] = []
 
     def fake(q6: np.ndarray, gripper_opening: float = 0.0) -> list[tuple[np.ndarray, np.ndarray, float]]:
         calls.append((q6, gripper_opening))
         return pole_capsules(q6, gripper_opening)
 
+    def fake_distance(points: np.ndarray, q6: np.ndarray) -> np.ndarray:
+        measured.append(q6)
+        return capsule_distance(points, pole_capsules(q6, 0.0))
+
     monkeypatch.setattr(capsules, "link_capsules", fake)
+    monkeypatch.setattr(tabletop, "ur10e_distance", fake_distance)
     q = np.array([0.1, -1.0, 1.2, 0.0, 1.5, 0.0, 1.0])
     p = TabletopSegmenter().segment(scene[0], q)
     assert p.classes[-1] == "robot_arm"
     np.testing.assert_array_equal(calls[0][0], q[:6])
+    np.testing.assert_array_equal(measured[0], q[:6])  # the distance that decides is the robot's solids'
     # q[6] = 1 only says "commanded closed", not where the fingers stopped (on a held object's sides): the
     # open fingers, outside anything held, are what is measured against
     assert calls[0][1] == 0.0

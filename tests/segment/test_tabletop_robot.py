@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rgbd_scene import Scene, box, capsule, table
+from rgbd_scene import Scene, box, capsule, plane_xy, table
 
 from obeyed_core.segment import TabletopSegmenter
 
@@ -66,3 +66,68 @@ def test_no_piece_of_the_gripper_is_proposed_as_an_object(held: tuple) -> None:
         assert (p.masks[-1] & robot_gt).sum() > 0.9 * robot_gt.sum()
     p = TabletopSegmenter(capsules=gripper_capsules).segment(frame, np.r_[np.zeros(6), 1.0])
     assert max(_iou(m, ids == 5) for m in p.masks) > 0.8  # the object on the table is untouched
+
+
+# The real UR10e + 2F-85 over the table, gripper pointing down, holding a box pressed up against the palm
+# (as the scripted grasp leaves it): the palm is a 55 x 130 mm box whose enclosing capsule bulges ~3 cm
+# below its face, so measuring points against that capsule calls the held box's top the robot.
+Q6_DOWN = np.array([2.825, -1.416, 2.027, -2.181, -1.571, 1.905])
+HELD = ((-0.05, -0.03, 0.109), (0.05, 0.03, 0.19))  # in the gripper base (flange) frame, just under the palm
+
+
+def _posed(T: np.ndarray, local: np.ndarray) -> np.ndarray:
+    return local @ T[:3, :3].T + T[:3, 3]
+
+
+def _primitive_points(prim: object, T_link: np.ndarray) -> np.ndarray:
+    from rgbd_scene import capsule as capsule_points
+
+    T = T_link @ prim.T  # type: ignore[attr-defined]
+    if prim.kind == "box":  # type: ignore[attr-defined]
+        half = np.asarray(prim.size) / 2  # type: ignore[attr-defined]
+        return _posed(T, box(tuple(-half), tuple(half)))
+    r, length = prim.size  # type: ignore[attr-defined]
+    return _posed(T, capsule_points((0, 0, -length / 2), (0, 0, length / 2), r))
+
+
+@pytest.fixture(scope="module")
+def ur10e_held() -> tuple:
+    from obeyed_core.robot.geometry import LINK_GEOMETRY, link_poses
+    from obeyed_core.robot.gripper import FINGER_STROKE
+
+    finger = FINGER_STROKE - HELD[1][1]  # the fingers stopped on the box's sides
+    poses = link_poses(Q6_DOWN, finger)
+    tcp = poses["gripper_base_link"][:3, 3]
+    s = Scene().add(0, plane_xy((tcp[0] - 0.3, tcp[0] + 0.3), (tcp[1] - 0.3, tcp[1] + 0.3), 0.0), (120, 110, 100))
+    for k, link in enumerate(("gripper_base_link", "left_finger_link", "right_finger_link"), start=1):
+        pts = [_primitive_points(p, poses[link]) for p in LINK_GEOMETRY[link] if p.collide]
+        s.add(k, np.concatenate(pts), (40, 40, 40))
+    s.add(4, _posed(poses["gripper_base_link"], box(*HELD)), (200, 40, 40))
+    robot_points = np.concatenate([s.parts[k][0] for k in (1, 2, 3)])  # hidden surfaces too
+    frame, ids = s.render(eye=tuple(tcp + np.array([0.25, 0.1, 0.12])), target=tuple(tcp - np.array([0, 0, 0.13])))
+    return frame, ids, robot_points
+
+
+def test_a_box_held_against_the_palm_is_not_taken_for_the_palm(ur10e_held: tuple) -> None:
+    from scipy.spatial import cKDTree
+
+    from obeyed_core.geometry.camera import backproject
+
+    frame, ids, robot_points = ur10e_held
+    held, robot_gt = ids == 4, (ids >= 1) & (ids <= 3)
+    assert held.sum() > 1000 and robot_gt.sum() > 1000  # both well in view
+    seg = TabletopSegmenter()
+    p = seg.segment(frame, np.r_[Q6_DOWN, 1.0])
+    assert p.classes[-1] == "robot_arm"
+    # The rule is "within robot_margin of the robot": the held box's pixels clearly farther than that from
+    # the robot's real surfaces (the palm, the fingers where they stopped) must not be the robot's.
+    depth = np.asarray(frame.depth, np.float64)
+    far = np.zeros(held.shape, bool)
+    far[held] = cKDTree(robot_points).query(backproject(depth, frame.K, frame.T_world_cam, held))[0] > (
+        seg.robot_margin + 0.005)
+    assert far.sum() > 0.7 * held.sum()
+    # (the open-pose finger capsules still reach a sliver of the box's sides: 2 %; the palm's capsule, 10 %)
+    assert (p.masks[-1] & far).sum() < 0.05 * far.sum(), "the held box is in the robot proposal"
+    objects = [m for m, c in zip(p.masks, p.classes, strict=True) if c == "object"]
+    assert max((m & far).sum() for m in objects) > 0.75 * far.sum()  # (a face the finger cuts off is too small)
+    assert _iou(p.masks[-1], robot_gt) > 0.7

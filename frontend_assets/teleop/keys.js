@@ -16,6 +16,13 @@
     Digit7: "2 deg", Digit8: "10 deg", Digit9: "30 deg",
   };
   const REPEAT_MS = 120; // a held key jogs at most this often (the arm moves at 10 Hz)
+  // viser sends GUI messages through one sender that passes at most one per 50 ms and, of the messages
+  // handed to it within that window, sends only the latest: two clicks closer than that lose the first
+  // (a burst of jog keys loses jogs, a step key followed at once by a jog loses the jog). So presses
+  // are queued and clicked in order at least this far apart.
+  const SEND_GAP_MS = 80;
+  const pending = [];
+  let draining = false;
   let last = 0;
   function button(label) {
     for (const b of document.querySelectorAll("button")) {
@@ -27,10 +34,20 @@
   function typing(t) {
     return t instanceof HTMLElement && (t.isContentEditable || ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName));
   }
-  function press(label) {
+  function press(label, repeat) {
+    if (button(label) === null) return false;
+    if (repeat && pending.length > 0) return true; // a held key or stick: no backlog once it is let go
+    pending.push(label);
+    if (!draining) drain();
+    return true;
+  }
+  function drain() {
+    const label = pending.shift();
+    if (label === undefined) { draining = false; return; }
+    draining = true;
     const b = button(label);
     if (b) b.click();
-    return b !== null;
+    setTimeout(drain, SEND_GAP_MS); // timers of one page fire in deadline order: after viser's 50 ms one
   }
   function onKey(e) {
     const label = KEYS[e.code];
@@ -42,7 +59,7 @@
     const now = performance.now();
     if (e.repeat && now - last < REPEAT_MS) return;
     last = now;
-    press(label);
+    press(label, e.repeat);
   }
   window.addEventListener("keydown", onKey, true);
   window.addEventListener("keyup", onKey, true);
@@ -62,7 +79,7 @@
       if (!pad) continue;
       for (const [axis, pos, neg] of PAD) {
         const v = pad.axes[axis] || 0;
-        if (Math.abs(v) > 0.5) press(v > 0 ? pos : neg);
+        if (Math.abs(v) > 0.5) press(v > 0 ? pos : neg, true);
       }
       for (const [i, label] of PAD_BUTTONS) {
         const down = pad.buttons[i] && pad.buttons[i].pressed;

@@ -156,3 +156,65 @@ def test_the_step_limit_is_warned_before_it_cuts(ui: Any, studio: Any, artifacts
     finally:
         studio.session.set_max_steps(600)
     assert ep.outcome["cut_at_limit"] is True and warned_at < 30, (ep.outcome, warned_at)
+
+
+# ------------------------------------------------------------------------------ the key script, no sim
+class _CommandLog:
+    """Stands in for the live session under a bare Teleop tab: logs what the tab's buttons ask for."""
+
+    max_steps = 600
+
+    def __init__(self) -> None:
+        self.commands: list[tuple[Any, ...]] = []
+
+    def latest(self) -> None:
+        return None
+
+    def queue_jog(self, dxyz_m: tuple[float, float, float], dyaw_deg: float = 0.0) -> None:
+        self.commands.append(("jog", *(round(float(d) * 1000, 3) for d in dxyz_m), round(float(dyaw_deg), 3)))
+
+    def set_gripper(self, closed: bool) -> None:
+        self.commands.append(("close" if closed else "open",))
+
+    def end_episode(self) -> None:
+        self.commands.append(("end",))
+
+
+@pytest.fixture
+def bare_tab(browser_context: Any) -> Any:
+    """A viser server holding only the Teleop tab, on a free port, and a page on it with the key script."""
+    import viser
+
+    from app.browser import free_port
+    from app.teleop_tab import TeleopTab
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    log = _CommandLog()
+    TeleopTab(server, log, guard=lambda _client, fn: fn(), notify=lambda *a, **k: None,  # type: ignore[arg-type]
+              on_drag_end=lambda: None)
+    page = browser_context.new_page()
+    try:
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        page.get_by_role("button", name="home", exact=True).wait_for(timeout=60_000)
+        page.wait_for_function("!!window.__obeyedTeleopKeys", timeout=30_000)
+        page.locator("body").click(position={"x": 5, "y": 5})  # focus the page, not a text field
+        yield page, log
+    finally:
+        page.close()
+        server.stop()
+
+
+def test_keys_pressed_faster_than_the_page_sends_each_act_once_in_order(bare_tab: Any) -> None:
+    """viser sends GUI messages at most one per 50 ms and, of a burst, only the latest: a burst of jog keys
+    must still jog once per press, by the step size chosen just before, and the gripper key come last."""
+    page, log = bare_tab
+    keys = ["Digit3", *["KeyW"] * 4, "Digit2", *["KeyA"] * 3, "Digit4", "KeyR", "KeyC", "Enter"]
+    for key in keys:
+        page.keyboard.press(key)  # back to back: a few ms apart
+    want = [("jog", 20.0, 0.0, 0.0, 0.0)] * 4 + [("jog", 0.0, 5.0, 0.0, 0.0)] * 3 + [
+        ("jog", 0.0, 0.0, 50.0, 0.0), ("close",), ("end",)]
+    t0 = time.monotonic()
+    while len(log.commands) < len(want) and time.monotonic() - t0 < 20:
+        time.sleep(0.05)
+    time.sleep(0.5)  # nothing more arrives
+    assert log.commands == want, log.commands

@@ -24,6 +24,7 @@ from app.scene3d import pose_to_wxyz_pos
 from app.session import LiveSession, Snapshot
 from app.status import CHIP_COLORS, LiveStatus, chip
 from app.teleop import JOG_STEPS_DEG, JOG_STEPS_MM, TeleopResult
+from obeyed_core.robot.gripper import FINGER_STROKE, GRIPPER_STROKE
 from obeyed_core.sim import layout
 
 Guard = Callable[[viser.ClientHandle | None, Callable[[], object]], None]
@@ -34,6 +35,8 @@ KEY_HELP = ("**Keys** (while this tab is shown): W/S or ↑/↓ x±, A/D or ←/
             "C close, O open, H home, Enter end + save; 1-4 step 1/5/20/50 mm, 7-9 turn 2/10/30°. "
             "Gamepad: left stick x/y, right stick z, A close, B open, Y home.")
 IDENTITY_WXYZ = (1.0, 0.0, 0.0, 0.0)
+FINGER_MOVING_M = 2e-4  # finger travel between two read-outs that means the fingers are still moving
+EMPTY_GRASP_M = 0.002  # pads closer than this when closed: nothing between them
 
 
 def keys_html() -> str:
@@ -59,6 +62,7 @@ class TeleopTab:
         self._drag_R = np.eye(3)
         self._last_notice = 0.0
         self._warned_for = ""  # the recording the limit warning was given for
+        self._fingers_seen = (-1, 0.0, False)  # (snapshot seq, finger position, moving) at the last read-out
         self.step_mm, self.step_deg = float(JOG_STEPS_MM[2]), float(JOG_STEPS_DEG[1])
         self.task_md = server.gui.add_markdown("")
         self._build_jog()
@@ -194,13 +198,22 @@ class TeleopTab:
         what = "gizmo" if self.dragging else "gripper"
         lines = [f"**{what.capitalize()}:** {lim.height_m * 100:.1f} cm above the table, "
                  f"{lim.reach * 100:.0f} % of reach  ",
-                 f"Step {self.step_mm:g} mm, turn {self.step_deg:g}°  "]
+                 f"Step {self.step_mm:g} mm, turn {self.step_deg:g}°  ",
+                 arm_markdown(snap, self.session.teleop.goal_pose(snap.obs.q)[:3, 3], self._fingers_moving(snap))]
         if warn:
             lines.insert(0, f'<div style="color:{CHIP_COLORS["bad"]};font-weight:600">&#9888; '
                             f'{html.escape(warn)}</div>')
         self.readout_md.content = "\n".join(lines)
         self.md.content = f"**Teleop:** {st.message or 'ready'}  \n**Mode:** {st.mode}"
         self._warn_limit(st)
+
+    def _fingers_moving(self, snap: Snapshot) -> bool:
+        """Whether the fingers moved since the last read-out of a newer tick (so "closed" means settled)."""
+        seq, finger, moving = self._fingers_seen
+        if snap.seq != seq:
+            moving = seq >= 0 and abs(snap.finger - finger) > FINGER_MOVING_M
+            self._fingers_seen = (snap.seq, snap.finger, moving)
+        return moving
 
     def _warn_limit(self, st: LiveStatus) -> None:
         left = seconds_left(st)
@@ -216,6 +229,34 @@ class TeleopTab:
             return
         wxyz, pos = pose_to_wxyz_pos(snap.tcp)
         self.gizmo.wxyz, self.gizmo.position = (wxyz if self.rotate.value else IDENTITY_WXYZ), pos
+
+
+def finger_state(closed: bool, finger_m: float, moving: bool) -> tuple[str, str]:
+    """What the fingers do, as a chip text and kind: an operator closing on an object waits for "holding"
+    before lifting, and "closed on nothing" says the grasp missed."""
+    opening_mm = max(0.0, GRIPPER_STROKE - 2.0 * min(finger_m, FINGER_STROKE)) * 1000.0
+    if moving:
+        return ("fingers: closing", "busy") if closed else ("fingers: opening", "busy")
+    if not closed:
+        return f"fingers: open ({opening_mm:.0f} mm)", "idle"
+    if opening_mm > EMPTY_GRASP_M * 1000.0:
+        return f"fingers: holding ({opening_mm:.0f} mm between the pads)", "ok"
+    return "fingers: closed on nothing", "warn"
+
+
+def arm_markdown(snap: Snapshot, goal_xyz: np.ndarray, fingers_moving: bool) -> str:
+    """Where the TCP is (world metres), whether it has reached the pose asked, and the fingers' state."""
+    def xyz(p: np.ndarray) -> str:
+        return f"x {p[0]:.3f} y {p[1]:.3f} z {p[2]:.3f} m"
+    tcp = np.asarray(snap.tcp)[:3, 3]
+    if not snap.teleop_active:
+        arm = ""
+    elif snap.teleop_at_goal:
+        arm = chip("arm: at goal", "ok")
+    else:
+        arm = chip(f"arm: moving to {xyz(goal_xyz)}", "busy")
+    text, kind = finger_state(float(snap.obs.q[6]) >= 0.5, snap.finger, fingers_moving)
+    return f"TCP {xyz(tcp)}  \n{arm}{chip(text, kind)}"
 
 
 def seconds_left(st: LiveStatus) -> float:

@@ -143,6 +143,92 @@ def test_a_scene_the_operator_did_not_act_on_is_never_a_success(ui: Any, studio:
     assert ep.outcome["success"] is False and ep.outcome["ended_by"] == "ended by operator", ep.outcome
 
 
+STEP_KEYS = {50: "Digit4", 20: "Digit3", 5: "Digit2", 1: "Digit1"}
+AXIS_KEYS = {"x": ("KeyW", "KeyS"), "y": ("KeyA", "KeyD"), "z": ("KeyR", "KeyF")}
+READOUT_TCP = re.compile(r"TCP x (-?\d+\.\d+) y (-?\d+\.\d+) z (-?\d+\.\d+) m")
+
+
+def _key_move(ui: Any, axis: str, delta_m: float) -> int:
+    """Press the step-size and jog keys that add up to `delta_m` along `axis` (to 1 mm), coarse first, back
+    to back (the key script sends them in order); returns the number of key presses."""
+    plus, minus = AXIS_KEYS[axis]
+    left, presses = abs(round(delta_m * 1000)), 0
+    for step_mm, step_key in STEP_KEYS.items():
+        n, left = divmod(left, step_mm)
+        if n:
+            ui.page.keyboard.press(step_key)
+            for _ in range(n):
+                ui.page.keyboard.press(plus if delta_m > 0 else minus)
+            presses += 1 + n
+    return presses
+
+
+def _page_arm(ui: Any) -> tuple[np.ndarray | None, bool]:
+    """The TCP position and whether the arm is at its goal, as the Teleop tab's read-out shows them."""
+    text = ui.page.locator("body").inner_text()
+    m = READOUT_TCP.search(text)
+    return (np.array([float(g) for g in m.groups()]) if m else None), "arm: at goal" in text
+
+
+def _key_goto(ui: Any, goal: np.ndarray, start: np.ndarray, tol: float = 0.008) -> int:
+    """Key the gripper from `start` to `goal` (world metres) and wait until the read-out shows it there."""
+    presses = sum(_key_move(ui, axis, float(goal[i] - start[i])) for i, axis in enumerate("xyz"))
+
+    def there() -> bool:
+        tcp, at_goal = _page_arm(ui)
+        return at_goal and tcp is not None and bool(np.abs(tcp - goal).max() < tol)
+    try:  # one speed-limited step per control tick: a loaded machine ticks slower
+        ui.until(there, timeout=60, every=0.3, what=f"the read-out to show the gripper at {np.round(goal, 3)}")
+    except AssertionError as e:
+        tcp, at_goal = _page_arm(ui)
+        raise AssertionError(f"{e}; it shows {tcp}, at goal {at_goal}, sim "
+                             f"{ui.api('/api/status')['rates_hz'].get('sim')} Hz") from None
+    return presses
+
+
+def test_pick_and_place_into_the_bin_by_keys_alone(ui: Any, studio: Any, artifacts: Path,
+                                                   near_target_scene: Any) -> None:
+    from obeyed_core.episode.meta import EpisodeMeta
+    from obeyed_core.record import list_episodes
+
+    sc, w = near_target_scene, studio.session.world
+    T_obj, grasp_h = studio.session.call(lambda: (w.object_pose(sc.target), w.object_spec(sc.target).grasp_height))
+    bin_xy = np.asarray(studio.session.call(lambda: w.bin_xy))
+    before = _episode_names(studio)
+    t0 = time.monotonic()
+    home = _tcp(studio)
+    above = np.array([T_obj[0, 3], T_obj[1, 3], home[2]])
+    grasp = np.array([above[0], above[1], T_obj[2, 3] + grasp_h])
+    lifted = np.array([above[0], above[1], 0.30])
+    over_bin = np.array([bin_xy[0], bin_xy[1], 0.30])  # the held object's bottom well above the rim
+    presses = _key_goto(ui, above, home)  # the first key starts the teleop episode from a fresh reset
+    assert ui.api("/api/status")["mode"] == "teleop"
+    _shot(ui, artifacts, "teleop_keys_above_target")
+    presses += _key_goto(ui, grasp, above)
+    text = ui.page.locator("body").inner_text()
+    assert f"Target: {sc.target}" in text and sc.instruction in text and "target in bin: no" in text
+    _shot(ui, artifacts, "teleop_keys_at_grasp")
+    ui.page.keyboard.press("KeyC")
+    ui.page.get_by_text(re.compile(r"^fingers: holding")).wait_for(timeout=60_000)
+    presses += 1 + _key_goto(ui, lifted, grasp)
+    assert ui.page.get_by_text(re.compile(r"^fingers: holding")).is_visible()  # the grasp held through the lift
+    presses += _key_goto(ui, over_bin, lifted)
+    _shot(ui, artifacts, "teleop_keys_over_bin")
+    ui.page.keyboard.press("KeyO")
+    ui.page.get_by_text("target in bin: yes").wait_for(timeout=60_000)
+    _shot(ui, artifacts, "teleop_keys_in_bin")
+    ui.page.keyboard.press("Enter")
+    presses += 2
+    (ep,) = ui.until(lambda: _new_teleop_episodes(studio, before), what="the keyed episode to be saved")
+    print(f"\n[e2e] keyed pick and place: {presses} key presses, {time.monotonic() - t0:.1f} s, "
+          f"{ep.frames} steps; {ep.outcome['reason']}")
+    (row,) = [e for e in list_episodes(studio.episodes_dir) if e.name == ep.name]  # read back from the file
+    meta = EpisodeMeta.from_dict(row.meta)
+    assert row.outcome is not None and row.outcome["success"] is True, row.outcome
+    assert meta.instruction == sc.instruction and meta.target == sc.target == row.outcome["target"], (meta, row.outcome)
+    assert meta.controller == "teleop" and meta.policy == "teleop"
+
+
 def test_the_step_limit_is_warned_before_it_cuts(ui: Any, studio: Any, artifacts: Path,
                                                 near_target_scene: Any) -> None:
     before = _episode_names(studio)

@@ -16,7 +16,8 @@
 #                  and per class) on each held-out set, every $EVAL_EVERY-th frame: sim and tabletop
 #                  (eval_ref), then yolo:best.pt (eval_yolo).
 # ground         : `eval grounding` and `sim demo --policy grounded-geometric` at k = 4 (seeds 7000..),
-#                  $EPISODES_K4 episodes each, with sim and tabletop (ground_ref) and yolo:best.pt (ground_yolo).
+#                  $EPISODES_K4 episodes each, with sim and tabletop (ground_ref = ground_sim ground_tabletop)
+#                  and yolo:best.pt (ground_yolo).
 # plot           : the training curve docs/seg_loop_curve.png from ultralytics' results.csv.
 # table          : the markdown tables of the README from the JSON lines above.
 #
@@ -106,7 +107,9 @@ ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at
   wait
 }
 
-stage_ground_ref() { ground_one sim sim; ground_one tabletop tabletop; }
+stage_ground_sim() { ground_one sim sim; }
+stage_ground_tabletop() { ground_one tabletop tabletop; }
+stage_ground_ref() { stage_ground_sim; stage_ground_tabletop; }
 stage_ground_yolo() { ground_one "yolo:$BEST" yolo; }
 stage_ground() { stage_ground_ref; stage_ground_yolo; }
 

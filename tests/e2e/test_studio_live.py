@@ -38,10 +38,15 @@ def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> Non
     ui.page.screenshot(path=str(artifacts / "live.png"))
     ui.page.get_by_role("button", name="reset", exact=True).click()  # ends (and records) the expert episode
     ui.until(lambda: ui.api("/api/status")["mode"] == "paused", what="the reset")
-    for view, r in rates.items():
-        # Live means new sim frames several times a second. The 10 Hz target is a speed figure, measured by
-        # `obeyed bench studio` (same method), not asserted here where a loaded CI machine would make it flaky.
-        assert r >= 2.0, f"{view} view updates at {r:.2f} Hz: the stream is not live"
+    for view, times in zip(views, all_times, strict=True):
+        # Live means the image keeps changing through the whole window: at least 5 new frames, spread over more
+        # than half of it (a stalled stream shows 0-1 changes; a one-off burst, changes bunched together). How
+        # fast is a speed figure, measured by `obeyed bench studio` (same method), not asserted here: on a
+        # loaded 2-core CI machine the software-rendered browser alone has dropped it below 2 Hz.
+        span_s = (times[-1] - times[0]) / 1000.0 if times else 0.0
+        assert len(times) >= 5 and span_s >= 2.5, (
+            f"{view} view: {len(times)} new frames over {span_s:.1f} s of a 5 s window ({rates[view]:.2f} Hz): "
+            "the stream is not live")
 
 
 def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:

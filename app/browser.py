@@ -50,8 +50,9 @@ def chromium_context() -> Iterator[Any]:
 
 
 def live_image(pg: Any, view: str) -> Any:
-    """The <img> of a live camera panel ("Base" / "Wrist"): the first image after its layer dropdown."""
-    return pg.locator(f"xpath=//label[text()='{view} layer']/following::img[1]")
+    """The <img> of a big camera view ("Base" / "Wrist"): the camera panel shows base above wrist."""
+    nth = 1 if view.lower() == "base" else 2
+    return pg.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{nth}]")
 
 
 def record_src_changes(pg: Any, locators: list[Any], seconds: float) -> list[list[float]]:

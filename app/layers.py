@@ -58,7 +58,7 @@ def highlight_of(selection: dict[str, list[int]]) -> dict[int, str]:
     return out
 
 
-def _strip(width: int, height: int, text: str, color: tuple[int, int, int]) -> np.ndarray:
+def caption_strip(width: int, height: int, text: str, color: tuple[int, int, int]) -> np.ndarray:
     """A one-line caption strip, white text on `color`, sized to a camera image of `height` rows."""
     scale = max(0.4, 0.55 * min(height, width) / 540.0)
     thick = max(1, round(1.5 * min(height, width) / 540.0))
@@ -73,12 +73,12 @@ def _strip(width: int, height: int, text: str, color: tuple[int, int, int]) -> n
 def _banner(img: np.ndarray, text: str) -> np.ndarray:
     """`img` with a caption strip stacked on top (never covering pixels: marks near the edge stay visible),
     so a screenshot says what it shows without the GUI around it."""
-    return np.vstack([_strip(img.shape[1], img.shape[0], text, (30, 30, 30)), img])
+    return np.vstack([caption_strip(img.shape[1], img.shape[0], text, (30, 30, 30)), img])
 
 
 def _bottom_banner(img: np.ndarray, text: str) -> np.ndarray:
     """`img` with a red strip stacked below (used for rejections)."""
-    return np.vstack([img, _strip(img.shape[1], img.shape[0], text, (190, 20, 20))])
+    return np.vstack([img, caption_strip(img.shape[1], img.shape[0], text, (190, 20, 20))])
 
 
 def _placeholder(shape: tuple[int, int], text: str) -> np.ndarray:

@@ -20,6 +20,7 @@ from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_l
 from app.scene3d import Scene3D, grounded_cloud
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
 from app.teleop_tab import TeleopTab
+from app.views import CameraViews
 from obeyed_core.episode.meta import Outcome
 from obeyed_core.sim.objects import BACKGROUNDS
 from obeyed_core.sim.scenarios import (
@@ -33,7 +34,6 @@ from obeyed_core.sim.scenarios import (
 from obeyed_core.types import VIEWS, View
 
 JPEG_QUALITY = 80
-CAMERA_PANEL_WIDTH = 380  # px: each camera panel (360 px images + padding), docked left side by side
 #: 3D view update rates the operator can pick. Each 3D update makes the browser redraw for ~250 ms (viser's
 #: settle window); in headless software WebGL a redraw takes ~120 ms of the page's only thread, so more than
 #: ~2 updates a second starve the camera streams there. With a GPU, pick 10 Hz.
@@ -55,11 +55,10 @@ def instruction_choices(objects: list[str]) -> list[str]:
 
 @dataclass
 class ViewPanel:
-    """One camera panel: the layer dropdown and the image."""
+    """One camera view's layer dropdown and its display rate."""
 
     view: View
     layer: viser.GuiDropdownHandle
-    image: viser.GuiImageHandle
     rate: RateMeter = field(default_factory=RateMeter)
 
 
@@ -81,28 +80,11 @@ class LiveView:
         self._last_status = 0.0
         snap = session.latest()
         blank = np.zeros((270, 360, 3), np.uint8) if snap is None else snap.obs.base.rgb
+        #: The big camera views of every browser; the rollout browser replays episodes into them too.
+        self.views = CameraViews(server, blank)
         self.panels: dict[View, ViewPanel] = {}
-        self._docks: list[viser.PanelHandle] = []
-        # viser puts each new left dock at the innermost position: dock wrist first so base sits at the edge.
-        for view in reversed(VIEWS):
-            panel = server.gui.add_panel()
-            with panel.add_tab(f"{view} camera", viser.Icon.CAMERA):
-                layer = server.gui.add_dropdown(f"{view.capitalize()} layer", list(LAYER_LABELS.values()),
-                                                initial_value=LAYER_LABELS["selection"])
-                img = server.gui.add_image(blank, label=None, format="jpeg", jpeg_quality=JPEG_QUALITY)
-            panel.dock_left()
-            layer.on_update(lambda _e: self._dirty.set())
-            self.panels[view] = ViewPanel(view, layer, img)
-            self._docks.append(panel)
-        self.panels = {v: self.panels[v] for v in VIEWS}
-
-        @server.on_client_connect
-        def _(_client: viser.ClientHandle) -> None:
-            # viser 1.1 replays a late client's dock layout with the outer column at its default width
-            # whatever set_width said; a width sent after the replay sizes the two-column region (split
-            # evenly), so send it once the client has its layout.
-            threading.Timer(0.5, lambda: self._docks[0].set_width(2 * CAMERA_PANEL_WIDTH)).start()
         with tabs.add_tab("Live", viser.Icon.PLAYER_PLAY):
+            self._build_view_controls()
             self._build_run_controls()
             self.status_md = server.gui.add_markdown("*starting...*")
         with tabs.add_tab("Scenario", viser.Icon.LAYOUT_GRID):
@@ -116,6 +98,17 @@ class LiveView:
         self._thread.start()
 
     # ------------------------------------------------------------------------------------------ controls
+    def _build_view_controls(self) -> None:
+        """Each view's layer, and (per browser, added when it connects) the layout and enlarge buttons."""
+        gui = self.server.gui
+        self.views.controls_folder = gui.add_folder("Camera views")
+        with self.views.controls_folder:
+            for view in VIEWS:
+                layer = gui.add_dropdown(f"{view.capitalize()} layer", list(LAYER_LABELS.values()),
+                                         initial_value=LAYER_LABELS["selection"])
+                layer.on_update(lambda _e: self._dirty.set())
+                self.panels[view] = ViewPanel(view, layer)
+
     def _build_run_controls(self) -> None:
         gui, s = self.server.gui, self.session
         buttons = gui.add_button_group("Run", ("run", "pause", "step", "reset"))
@@ -249,15 +242,16 @@ class LiveView:
         self._count += 1
         g = snap.grounded
         rejected = g.reason if g is not None and g.rejected else ""
-        for view, p in self.panels.items():
+        replaying = self.views.replaying is not None  # the rollout browser owns the views and the 3D robot
+        frames = {}
+        for view in self.panels if not replaying else ():
             frame = snap.obs.frame(view)
-            layer = self.layer_of(view)
             v = ViewLayers.from_grounded(frame.rgb, g.view(view) if g else None)
-            # Sent at camera resolution: the panel shows it ~400 px wide, so larger JPEGs would only cost
-            # the browser decode time (in headless software rendering that halves the update rate).
-            img = render_layer(v, layer, caption=f"{view} t={frame.stamp:.1f}s", rejected=rejected)
-            p.image.image = img
-            p.rate.tick()
+            frames[view] = render_layer(v, self.layer_of(view), caption=f"{view} t={frame.stamp:.1f}s",
+                                        rejected=rejected)
+        if frames and self.views.push(frames):  # dropped if a replay started meanwhile
+            for p in self.panels.values():
+                p.rate.tick()
         if snap.scene_version != self._scene_version:
             self._scene_version = snap.scene_version
             self.scene.set_objects(snap.object_names)
@@ -271,7 +265,9 @@ class LiveView:
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
         if self.teleop.dragging or snap.teleop_active and not snap.teleop_at_goal:
             rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
-        if rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
+        if replaying:
+            self._force_3d = True  # the live pose comes back with the first snapshot after the replay
+        elif rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
             self._last_3d, self._force_3d = now, False
             self._count_3d += 1
             self._show_3d(snap, clouds=self._count_3d % CLOUD_EVERY == 1)

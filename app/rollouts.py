@@ -1,4 +1,10 @@
-"""The rollout browser tab: pick a recorded episode, scrub its timeline, see the same layers as live.
+"""The rollout browser tab: pick a recorded episode, replay it in the big camera views and the 3D view.
+
+Opening an episode pauses the live stream in the camera views (app/views.py), shows the recorded frames
+there under a "REPLAY: <episode>" strip and poses the 3D robot with the recorded joints; "Back to live"
+restores both. The plots carry a playhead at the shown frame (viser's uPlot sends no clicks to the server,
+so seeking is the frame slider right under them). Playback keeps the recording's own clock (control_hz
+of its metadata) times the chosen speed, dropping frames it cannot draw in time rather than slowing down.
 
 Frames are decoded on demand (`EpisodeReader.frame`, one or two chunks each), so opening an episode
 costs its index, the joint / action series for the plots and one frame, whatever its length. The marks
@@ -8,21 +14,28 @@ view uses; the policy layer is the recorded grounded image through openpi's resi
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 import viser.uplot as vuplot
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import RedirectResponse
 
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
-from obeyed_core.episode.meta import EpisodeMeta, Outcome
+from app.scene3d import Scene3D
+from app.views import CameraViews
+from obeyed_core.episode.meta import DEFAULT_CONTROL_HZ, EpisodeMeta, Outcome
 from obeyed_core.geometry.resize import POLICY_IMAGE_SIZE, resize_with_pad
 from obeyed_core.grounded_json import GroundingRecord
 from obeyed_core.record import EpisodeFrame, EpisodeReader, RecordedView, list_episodes
+from obeyed_core.record.catalog import EpisodeSummary
 from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.types import VIEWS, View
 
@@ -31,9 +44,44 @@ NO_EPISODE = "(no episodes yet)"
 #: itself, which would put the live camera views into replay; only the operator's choice opens one.
 CHOOSE = "(choose an episode)"
 DATASET_PREFIX = "dataset #"  # dropdown entries of the opened dataset's episodes: "dataset #<index>: <task> ..."
-FRAME_LAYERS = ("rgb", "grounded", "proposals", "grounding", "joint_states", "action", "instruction")
-PLAYBACK_HZ = 10.0  # the recording's control rate
+FRAME_LAYERS = ("rgb", "grounded", "proposals", "grounding", "joint_states", "action", "instruction", "tf")
+SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
+ALL = "all"
+OUTCOMES = (ALL, "success", "failure", "unfinished")
 SERIES_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#17becf")
+GRIPPER_COLOR = "#111111"
+PLAYHEAD_COLOR = "#e8590c"
+
+
+def outcome_of(row: EpisodeSummary) -> str:
+    """"success", "failure" or "unfinished" (no outcome recorded: a crashed or running recording)."""
+    if not row.outcome:
+        return "unfinished"
+    return "success" if row.outcome.get("success") else "failure"
+
+
+def scenario_of(row: EpisodeSummary) -> str:
+    if row.protocol:
+        return f"{row.protocol} k={row.k}" if row.k is not None else row.protocol
+    return row.scenario or "?"
+
+
+def episode_label(row: EpisodeSummary) -> str:
+    """One catalog entry as the picker lists it: outcome badge, name, policy, scenario, length, date."""
+    badge = {"success": "✓ success", "failure": "✗ failure", "unfinished": "… unfinished"}[outcome_of(row)]
+    when = datetime.fromtimestamp(row.path.stat().st_mtime).strftime("%m-%d %H:%M")
+    return (f"{badge} | {row.path.name} | {row.policy or '?'} | {scenario_of(row)} | {row.frames} frames "
+            f"({row.duration_s:.0f} s) | {when}")
+
+
+def with_playhead(t: np.ndarray, cols: list[np.ndarray], i: int, lo: float, hi: float) -> tuple[np.ndarray, ...]:
+    """uPlot data with a vertical playhead at sample `i`: sample i is doubled and a last series goes from
+    `lo` to `hi` across the pair (uPlot draws a series between consecutive non-null points, so it is a line)."""
+    i = int(np.clip(i, 0, len(t) - 1))
+    x = np.insert(t, i, t[i])
+    head = np.full(len(x), np.nan)
+    head[i], head[i + 1] = lo, hi
+    return (x, *(np.insert(c, i, c[i]) for c in cols), head)
 
 
 def recorded_layers(rv: RecordedView, grounding: GroundingRecord | None, view: View) -> ViewLayers:
@@ -76,6 +124,19 @@ def episode_markdown(path: Path, ep: EpisodeReader) -> str:
     return "\n".join(lines)
 
 
+def resolve_episode(episodes_dir: Path, episode: str) -> Path:
+    """The recording `episode` names: a file of the episodes folder, else a path (absolute, or relative to
+    the working folder, as the evaluation report writes them) to an existing .mcap file."""
+    if not episode.endswith(".mcap"):
+        raise ValueError(f"episode {episode!r} is not an .mcap recording: pass NAME.mcap from the episodes folder "
+                         "or the path of a recording")
+    for cand in (Path(episodes_dir) / episode, Path(episode)):
+        if cand.is_file():
+            return cand
+    raise FileNotFoundError(f"no recording {episode!r} in {episodes_dir} nor at that path: check the name "
+                            "(obeyed episodes list) or start the studio with --episodes pointing at its folder")
+
+
 @dataclass
 class OpenEpisode:
     path: Path
@@ -87,29 +148,41 @@ class RolloutBrowser:
     """The "Rollouts" tab (see the module docstring)."""
 
     def __init__(self, server: viser.ViserServer, episodes_dir: Path, tabs: viser.GuiTabGroupHandle,
-                 dataset: Path | None = None) -> None:
-        self.server = server
+                 dataset: Path | None = None, *, views: CameraViews | None = None,
+                 scene: Scene3D | None = None) -> None:
+        self.server, self.views, self.scene = server, views, scene
         self.episodes_dir = Path(episodes_dir)
         self.dataset: Any = None  # a LeRobot dataset or MCAP recording whose episodes are listed too
         self.current: OpenEpisode | None = None
         self._lock = threading.RLock()
         self._playing = threading.Event()
         self._stop = threading.Event()
-        self._plots: list[viser.GuiUplotHandle] = []
+        self._plots: list[tuple[viser.GuiUplotHandle, np.ndarray, list[np.ndarray], float, float]] = []
+        self._labels: dict[str, str] = {}  # picker entry -> episode file name
+        self._shown = -1  # frame index in the views
+        #: (monotonic time, frame index) of every frame drawn by playback: the achieved frame rate.
+        self.play_log: list[tuple[float, int]] = []
         gui = server.gui
         with tabs.add_tab("Rollouts", viser.Icon.MOVIE):
+            self.replay_md = gui.add_markdown("*Live stream in the camera views.*")
+            back = gui.add_button("Back to live", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+            self.back = back
+            with gui.add_folder("Filters", expand_by_default=False):
+                self.f_outcome = gui.add_dropdown("Outcome", OUTCOMES, initial_value=ALL)
+                self.f_policy = gui.add_dropdown("Policy", (ALL,), initial_value=ALL)
+                self.f_scenario = gui.add_dropdown("Scenario", (ALL,), initial_value=ALL)
             self.episode_dd = gui.add_dropdown("Episode", [NO_EPISODE], initial_value=NO_EPISODE)
             refresh = gui.add_button("Refresh catalog", icon=viser.Icon.REFRESH)
             self.meta_md = gui.add_markdown("*Pick an episode.*")
             self.layer = gui.add_dropdown("Rollout layer", list(LAYER_LABELS.values()),
                                           initial_value=LAYER_LABELS["selection"])
-            self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True)
-            self.controls = gui.add_button_group("Playback", ("<", "play", "pause", ">"))
-            self.time_md = gui.add_markdown("")
-            blank = np.zeros((270, 360, 3), np.uint8)
-            self.images: dict[View, viser.GuiImageHandle] = {
-                v: gui.add_image(blank, label=f"{v} (recorded)", format="jpeg", jpeg_quality=85) for v in VIEWS}
             self._plot_folder = gui.add_folder("Joint states and actions")
+            self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True,
+                                         hint="seek: the plots above show this frame's playhead")
+            self.controls = gui.add_button_group("Playback", ("<", "play", "pause", ">"))
+            self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x",
+                                          hint="times the recording's control rate")
+            self.time_md = gui.add_markdown("")
             with gui.add_folder("Your own data (LeRobot dataset / MCAP)", expand_by_default=dataset is not None):
                 self.dataset_path = gui.add_text("Dataset path", initial_value=str(dataset or ""))
                 open_ds = gui.add_button("Open dataset", icon=viser.Icon.FOLDER_OPEN)
@@ -136,6 +209,13 @@ class RolloutBrowser:
         def _(_e: viser.GuiEvent) -> None:
             self.refresh()
 
+        for f in (self.f_outcome, self.f_policy, self.f_scenario):
+            f.on_update(lambda _e: self.refresh())
+
+        @back.on_click
+        def _(_e: viser.GuiEvent) -> None:
+            self.leave_replay()
+
         @self.episode_dd.on_update
         def _(e: viser.GuiEvent) -> None:
             if self.episode_dd.value not in (NO_EPISODE, CHOOSE):
@@ -146,13 +226,14 @@ class RolloutBrowser:
                         e = self.dataset.sidecar.episode(index)
                         self.flag.value, self.note.value = e["flag"], e["note"]
                     else:
-                        self.open(self.episodes_dir / self.episode_dd.value)
+                        self.open(self.episodes_dir / self._labels.get(self.episode_dd.value, self.episode_dd.value))
                 except Exception as ex:
                     self.meta_md.content = f"**Cannot open** `{self.episode_dd.value}`: {type(ex).__name__}: {ex}"
 
         @self.slider.on_update
         def _(_e: viser.GuiEvent) -> None:
-            self.show(int(self.slider.value))
+            if int(self.slider.value) != self._shown:  # playback draws before it moves the slider
+                self.show(int(self.slider.value))
 
         @self.layer.on_update
         def _(_e: viser.GuiEvent) -> None:
@@ -190,11 +271,17 @@ class RolloutBrowser:
 
     # ------------------------------------------------------------------------------------------ catalog
     def refresh(self) -> list[str]:
-        """Re-read the catalog into the dropdown (newest first); keeps the selection when it still exists."""
-        names: list[str] = []
+        """Re-read the catalog into the picker (newest first, the filters applied); keeps the selection."""
+        rows: list[EpisodeSummary] = []
         if self.episodes_dir.is_dir():
-            rows = [e for e in list_episodes(self.episodes_dir) if e.status != "corrupt"]
-            names = [e.path.name for e in sorted(rows, key=lambda e: e.path.stat().st_mtime, reverse=True)]
+            rows = sorted((e for e in list_episodes(self.episodes_dir) if e.status != "corrupt"),
+                          key=lambda e: e.path.stat().st_mtime, reverse=True)
+        self._set_filter_options(rows)
+        want = (self.f_outcome.value, self.f_policy.value, self.f_scenario.value)
+        kept = [r for r in rows if all(w in (ALL, got) for w, got in
+                                       zip(want, (outcome_of(r), r.policy or "?", scenario_of(r)), strict=True))]
+        self._labels = {episode_label(r): r.path.name for r in kept}
+        names = list(self._labels)
         if self.dataset is not None:
             names += [f"{DATASET_PREFIX}{r.index}: {r.task[:60]} ({r.frames} frames)" for r in self.dataset.episodes()]
         keep = self.episode_dd.value
@@ -203,7 +290,46 @@ class RolloutBrowser:
             self.episode_dd.value = keep
         return names
 
+    def _set_filter_options(self, rows: list[EpisodeSummary]) -> None:
+        for dd, values in ((self.f_policy, {r.policy or "?" for r in rows}),
+                           (self.f_scenario, {scenario_of(r) for r in rows})):
+            options = (ALL, *sorted(values))
+            if tuple(dd.options) != options:
+                keep = dd.value
+                dd.options = options
+                dd.value = keep if keep in options else ALL
+
+    def label_of(self, name: str) -> str | None:
+        """The picker entry of episode file `name` (None when filtered out or absent)."""
+        return next((label for label, n in self._labels.items() if n == name), None)
+
     # ------------------------------------------------------------------------------------------ opening
+    def _enter_replay(self, name: str) -> None:
+        if self.views is not None:
+            self.views.enter_replay(name)
+        self.replay_md.content = f"**REPLAY:** `{name}` in the camera and 3D views (the live stream is paused there)"
+        self.back.disabled = False
+
+    def leave_replay(self) -> None:
+        """Stop playback and give the camera and 3D views back to the live stream."""
+        self._playing.clear()
+        if self.views is not None:
+            self.views.leave_replay()
+        self.replay_md.content = "*Live stream in the camera views.*"
+        self.back.disabled = True
+
+    def open_at(self, episode: str, frame: int) -> OpenEpisode:
+        """Open `episode` (a file in the episodes folder, or a path to an .mcap) at `frame` (the replay URL)."""
+        path = resolve_episode(self.episodes_dir, episode)
+        with self._lock:
+            if self.current is None or self.current.path != path:
+                self.open(path)
+            assert self.current is not None
+            n = len(self.current.reader)
+            self.slider.value = int(np.clip(frame, 0, max(0, n - 1)))
+            self.show(int(self.slider.value))
+            return self.current
+
     def open(self, path: Path, *, source: Any = None) -> OpenEpisode:
         """Open one episode (a recorded file, or a dataset episode `source`): index, plots, metadata, frame 0."""
         t0 = time.perf_counter()
@@ -213,6 +339,8 @@ class RolloutBrowser:
             if self.current is not None:
                 self.current.reader.close()
             self.current = OpenEpisode(Path(path), reader, float("nan"))  # open_s is set once frame 0 shows
+            self._enter_replay(Path(path).name)
+            self._shown = -1
             n = len(reader)
             self.meta_md.content = episode_markdown(Path(path), reader)
             self._build_plots(reader)
@@ -226,27 +354,49 @@ class RolloutBrowser:
         return self.current
 
     def _build_plots(self, reader: EpisodeReader) -> None:
+        """Joint states and actions against time; the gripper (0/1) on its own right-hand axis, not the
+        radian one; an orange playhead at the shown frame (`_move_playhead`)."""
         for p in self._plots:
-            p.remove()
+            p[0].remove()
         self._plots = []
         names = [*(n.replace("_joint", "") for n in JOINT_NAMES), "gripper"]
-        titles = ("joint states (rad; gripper 0/1)", "actions: joint targets (rad; gripper 0/1)")
-        if reader.meta.get("policy") == "dataset":  # the dataset's own names and units
+        titles = ("joint states", "actions: joint targets")
+        dataset = reader.meta.get("policy") == "dataset"
+        if dataset:  # the dataset's own names and units
             names, titles = list(getattr(reader, "joint_names", [])) or names, ("state", "action")
         with self._plot_folder:
             for title, (t, vals) in ((titles[0], reader.joint_series()), (titles[1], reader.action_series())):
                 if len(t) < 2 or vals.ndim != 2 or vals.shape[1] == 0:
                     continue
-                cols = vals.shape[1]
-                series: list[vuplot.Series] = [vuplot.Series(label="t (s)")]
-                series += [vuplot.Series(label=names[i] if i < len(names) else f"dim {i}",
-                                         stroke=SERIES_COLORS[i % len(SERIES_COLORS)], width=1.5)
-                           for i in range(cols)]
-                data = (np.asarray(t, np.float64), *(np.nan_to_num(vals[:, i]) for i in range(cols)))
-                self._plots.append(self.server.gui.add_uplot(
-                    data, tuple(series), title=title, aspect=1.6,
-                    scales={"x": vuplot.Scale(time=False)},  # seconds since the episode start, not dates
-                    axes=(vuplot.Axis(label="t (s)"), vuplot.Axis(label="rad"))))
+                self._plots.append(self._plot(title, np.asarray(t, np.float64), vals, names, gripper=not dataset))
+
+    def _plot(self, title: str, t: np.ndarray, vals: np.ndarray, names: list[str], *,
+              gripper: bool) -> tuple[viser.GuiUplotHandle, np.ndarray, list[np.ndarray], float, float]:
+        cols = [np.nan_to_num(vals[:, i]) for i in range(vals.shape[1])]
+        grip = gripper and len(cols) == len(JOINT_NAMES) + 1  # six joints + the 0/1 gripper
+        series: list[vuplot.Series] = [vuplot.Series(label="t (s)")]
+        for i in range(len(cols)):
+            is_grip = grip and i == len(cols) - 1
+            series.append(vuplot.Series(label=names[i] if i < len(names) else f"dim {i}",
+                                        stroke=GRIPPER_COLOR if is_grip else SERIES_COLORS[i % len(SERIES_COLORS)],
+                                        width=1.5, scale="grip" if is_grip else "y",
+                                        dash=[4, 3] if is_grip else None))
+        series.append(vuplot.Series(label="frame", stroke=PLAYHEAD_COLOR, width=2, spanGaps=False,
+                                    points={"show": False}))
+        radian = np.concatenate(cols[:-1] if grip else cols)
+        lo, hi = float(radian.min()) - 0.05, float(radian.max()) + 0.05
+        scales = {"x": vuplot.Scale(time=False), "y": vuplot.Scale(range=(lo, hi))}
+        axes = [vuplot.Axis(label="t (s)"), vuplot.Axis(label="rad", scale="y")]
+        if grip:
+            scales["grip"] = vuplot.Scale(range=(-0.05, 1.05))
+            axes.append(vuplot.Axis(label="gripper 0/1", scale="grip", side=1, grid={"show": False}))
+        handle = self.server.gui.add_uplot(with_playhead(t, cols, 0, lo, hi), tuple(series), title=title,
+                                           aspect=1.6, scales=scales, axes=tuple(axes))
+        return handle, t, cols, lo, hi
+
+    def _move_playhead(self, i: int) -> None:
+        for handle, t, cols, lo, hi in self._plots:
+            handle.data = with_playhead(t, cols, i, lo, hi)
 
     # ------------------------------------------------------------------------------------------ frames
     def frame(self, i: int) -> EpisodeFrame | None:
@@ -257,20 +407,26 @@ class RolloutBrowser:
             return self.current.reader.frame(i, include=FRAME_LAYERS)
 
     def show(self, i: int) -> None:
-        """Draw frame `i` in the chosen layer for both views."""
+        """Draw frame `i` in the chosen layer in the big camera views, pose the 3D robot, move the playheads."""
         fr = self.frame(i)
-        if fr is None:
+        if fr is None or self.current is None:
             return
+        self._shown = fr.index
         layer = LABEL_TO_LAYER[self.layer.value]
         g = fr.grounding
         rejected = g.reason if g is not None and g.rejected else ""
-        for view in VIEWS:
-            v = recorded_layers(fr.view(view), fr.grounding, view)
-            self.images[view].image = render_layer(v, layer, caption=f"{view} #{fr.index} t={fr.stamp:.1f}s",
-                                                   rejected=rejected)
+        frames = {view: render_layer(recorded_layers(fr.view(view), fr.grounding, view), layer,
+                                     caption=f"{view} #{fr.index} t={fr.stamp:.1f}s", rejected=rejected)
+                  for view in VIEWS}
+        name = self.current.path.name
+        if self.views is not None and self.views.replaying == name:
+            self.views.push(frames, replay=f"{name} #{fr.index}")
+        if self.scene is not None and fr.q is not None and len(fr.q) >= 6:
+            self.scene.replay_pose(fr.q, {v: fr.view(v).T_world_cam for v in VIEWS})
+        self._move_playhead(fr.index)
         q = "" if fr.q is None else ", ".join(f"{v:+.2f}" for v in fr.q)
         a = "" if fr.action is None else ", ".join(f"{v:+.2f}" for v in fr.action)
-        n = len(self.current.reader) if self.current else 0
+        n = len(self.current.reader)
         self.time_md.content = f"**Frame** {fr.index} / {n - 1}, t = {fr.stamp:.1f} s  \n**q:** [{q}]  \n**action:** [{a}]"
 
     def step(self, delta: int) -> None:
@@ -279,18 +435,41 @@ class RolloutBrowser:
         n = len(self.current.reader)
         self.slider.value = int(np.clip(int(self.slider.value) + delta, 0, max(0, n - 1)))
 
+    def playback_hz(self) -> float:
+        """Frames per second to play at: the recording's control rate times the chosen speed."""
+        hz = DEFAULT_CONTROL_HZ
+        if self.current is not None:
+            with contextlib.suppress(Exception):
+                hz = float(self.current.reader.meta.get("control_hz") or self.current.reader.meta.get("fps") or hz)
+        return hz * SPEEDS.get(self.speed.value, 1.0)
+
     def _play_loop(self) -> None:
         while not self._stop.is_set():
             if not self._playing.wait(0.2):
                 continue
-            t0 = time.monotonic()
-            if self.current is not None:
-                n = len(self.current.reader)
-                if int(self.slider.value) >= n - 1:
-                    self._playing.clear()
-                else:
-                    self.slider.value = int(self.slider.value) + 1  # the slider's callback draws it
-            time.sleep(max(0.0, 1.0 / PLAYBACK_HZ - (time.monotonic() - t0)))
+            self._play_run()
+
+    def _play_run(self) -> None:
+        """Play from the current frame on the recording's clock until the end, pause or a speed change."""
+        if self.current is None:
+            self._playing.clear()
+            return
+        hz, start, t0 = self.playback_hz(), int(self.slider.value), time.monotonic()
+        n = len(self.current.reader)
+        while self._playing.is_set() and not self._stop.is_set() and self.current is not None:
+            if self.playback_hz() != hz:
+                return  # the caller restarts on the new clock from where it is
+            target = min(n - 1, start + int((time.monotonic() - t0) * hz))
+            if target != self._shown:
+                self.show(target)  # the frame due now: frames that could not be drawn in time are skipped
+                self.play_log.append((time.monotonic(), target))
+                del self.play_log[:-1000]
+                self.slider.value = target
+            if target >= n - 1:
+                self._playing.clear()
+                return
+            due = t0 + (target + 1 - start) / hz
+            time.sleep(max(0.0, min(0.2, due - time.monotonic())))
 
     def stop(self) -> None:
         self._stop.set()
@@ -300,3 +479,20 @@ class RolloutBrowser:
             if self.current is not None:
                 self.current.reader.close()
                 self.current = None
+
+
+def replay_router(browser: RolloutBrowser, studio_url: str) -> APIRouter:
+    """`GET /replay?episode=NAME&frame=N` on the studio's web app: open the episode at frame N in the studio's
+    views, then redirect to the studio page (viser's page never tells the server its own URL, so the link
+    the evaluation report writes points here)."""
+    router = APIRouter()
+
+    @router.get("/replay")
+    def replay(episode: str, frame: int = 0) -> RedirectResponse:
+        try:
+            browser.open_at(episode, frame)
+        except (ValueError, FileNotFoundError) as e:
+            raise HTTPException(status_code=404, detail=str(e)) from e
+        return RedirectResponse(studio_url, status_code=303)
+
+    return router

@@ -262,6 +262,19 @@ class Scene3D:
         """`finger` is each finger's joint position, m (0 = open .. FINGER_STROKE = closed)."""
         self.robot.update(q6, float(np.clip(finger, 0.0, FINGER_STROKE)))
 
+    def replay_pose(self, q: np.ndarray, cameras: dict[str, np.ndarray | None]) -> None:
+        """Pose the robot from a recorded joint vector (six angles + the 0/1 gripper command) and move each
+        camera frustum to its recorded T_world_cam, in one atomic update (one browser redraw). Objects stay
+        where the live scene has them: recordings carry no object poses."""
+        q = np.asarray(q, np.float64)
+        finger = FINGER_STROKE * float(np.clip(q[6], 0.0, 1.0)) if len(q) > 6 else 0.0
+        with self.server.atomic():
+            self.update_robot(q[:6], finger)
+            for view, T in cameras.items():
+                h = self._frusta.get(view)
+                if h is not None and T is not None:
+                    h.wxyz, h.position = pose_to_wxyz_pos(np.asarray(T, np.float64))
+
     def update_objects(self, poses: dict[str, list[float]]) -> None:
         for name, frame in self._objects.items():
             if name in poses:

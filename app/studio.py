@@ -20,7 +20,7 @@ import viser
 
 from app.evaluation import EvaluationTab, default_eval_dir, open_in_rollouts
 from app.live import LiveView
-from app.rollouts import RolloutBrowser
+from app.rollouts import RolloutBrowser, replay_router
 from app.scene3d import Scene3D
 from app.security import Access, access_for, announce, insecure_refusal, is_loopback
 from app.server import create_app
@@ -81,10 +81,12 @@ class Studio:
             self.session.grounder.close()
 
 
-def _start_api(studio_state: Any, host: str, port: int,
-               access: Access | None = None) -> tuple[uvicorn.Server, threading.Thread]:
-    config = uvicorn.Config(create_app(studio_state, access=access), host=host, port=port, log_level="warning",
-                            access_log=False, lifespan="off")
+def _start_api(studio_state: Any, host: str, port: int, access: Access | None = None,
+               routers: tuple[Any, ...] = ()) -> tuple[uvicorn.Server, threading.Thread]:
+    app = create_app(studio_state, access=access)
+    for router in routers:
+        app.include_router(router)
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False, lifespan="off")
     api = uvicorn.Server(config)
     thread = threading.Thread(target=api.run, name="obeyed-api", daemon=True)
     thread.start()
@@ -160,7 +162,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     scene = Scene3D(server, urdf)
     tabs = server.gui.add_tab_group()
     live = LiveView(server, session, scene, tabs)
-    rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset)
+    rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset, views=live.views, scene=scene)
     session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
     EvaluationTab(server, default_eval_dir(episodes_dir) if eval_dir is None else Path(eval_dir), tabs,
                   open_episode=lambda path, frame: open_in_rollouts(rollouts, path, frame))
@@ -171,7 +173,7 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
             f"[mask-correction page](http://{shown_host}:{api_port}/annotate) (opens in a new tab).")
 
     state = _LateState(episodes_dir)
-    api, api_thread = _start_api(state, host, api_port, access)
+    api, api_thread = _start_api(state, host, api_port, access, (replay_router(rollouts, f"http://{shown_host}:{port}"),))
     studio = Studio(server=server, session=session, live=live, rollouts=rollouts, api=api,
                     url=f"http://{shown_host}:{port}", api_url=f"http://{shown_host}:{api_port}",
                     episodes_dir=episodes_dir, _api_thread=api_thread)

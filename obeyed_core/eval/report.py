@@ -5,8 +5,9 @@ report.html (self-contained; plots referenced relatively from plots/) and plots/
 any time (`obeyed eval report DIR`): results.json is the only input.
 
 Failure links: each failed episode links into the studio's rollout browser as
-`STUDIO_URL + "/?episode=<recording path>&frame=<i>"` (the recording path relative to DIR). The report also
-prints the path and the frame, so an episode can be opened by hand where the studio does not read the query.
+`STUDIO_URL + "/replay?episode=<recording path>&frame=<i>"` (the recording path relative to DIR): the
+studio's web app opens the recording at that frame in its camera and 3D views and redirects to the studio
+page. The report also prints the path and the frame, so an episode can be opened by hand too.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from obeyed_core import atomic
 from obeyed_core.episode.runner import wilson_interval
 
-STUDIO_URL = "http://127.0.0.1:8080"
+STUDIO_URL = "http://127.0.0.1:8081"  # the studio's web app (`obeyed studio`: the viser port + 1)
 
 #: The paper's figures (OBEYED + Pi-0 on the real UR10e), with where each comes from in the paper.
 PAPER: dict[str, dict[str, Any]] = {
@@ -208,7 +209,7 @@ def failures(eps: list[dict]) -> list[dict]:
 
 
 def studio_link(recording: str, frame: int) -> str:
-    return f"{STUDIO_URL}/?episode={quote(recording)}&frame={int(frame)}"
+    return f"{STUDIO_URL}/replay?episode={quote(recording)}&frame={int(frame)}"
 
 
 # --- plots -------------------------------------------------------------------------------------------------
@@ -427,8 +428,8 @@ def render_markdown(doc: dict, t: dict) -> str:
         if sec.get("plot"):
             lines += ["", f"![{sec['title']}]({sec['plot']})"]
         lines.append("")
-    lines += ["## Failures", "", f"Open in the studio's rollout browser: `{STUDIO_URL}/?episode=<recording>&frame=<i>` "
-              "(recording paths are relative to this folder).", ""]
+    lines += ["## Failures", "", f"Open in the studio's rollout browser: `{STUDIO_URL}/replay?episode=<recording>&frame=<i>` "
+              "(recording paths are relative to this folder: run `obeyed studio` here).", ""]
     lines += [f"- `{f['cell_id']}` #{f['episode']} seed {f['seed']}: {f['reason']} - `{f['recording']}` frame "
               f"{f['frame']} ([open]({f['url']}))" for f in t["failures"]] or ["none"]
     return "\n".join(lines) + "\n"

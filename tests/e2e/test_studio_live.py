@@ -77,3 +77,25 @@ def test_status_panel_names_the_sim_oracle_and_the_gate(ui: Any) -> None:
     st = ui.api("/api/status")
     assert st["vlm"] == "sim oracle" and st["grounded"] and st["instruction"]
     assert ui.api("/healthz") == {"ok": True}
+
+
+def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_context: Any, artifacts: Path) -> None:
+    """The camera views come first: at 1600 x 1000 each is at least 560 px wide, both the same size, with
+    the 3D view beside them (the user's review found a 201 px base view)."""
+    pg = browser_context.new_page()  # a persistent context takes the size per page, not at new_page
+    pg.set_viewport_size({"width": 1600, "height": 1000})
+    try:
+        pg.goto(studio.url)
+        pg.wait_for_function("document.querySelectorAll('img[src^=\"blob:\"]').length >= 2", timeout=60_000)
+        time.sleep(2.0)
+        boxes = [pg.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{i}]").bounding_box()
+                 for i in (1, 2)]
+        canvas = pg.locator("canvas[data-engine]").bounding_box()
+        pg.screenshot(path=str(artifacts / "views_1600x1000.png"))
+        print(f"\n[e2e] views at 1600x1000: {[round(b['width']) for b in boxes]} px wide, 3D {canvas['width']:.0f} px")
+        for b in boxes:
+            assert b["width"] >= 560 and b["y"] + b["height"] <= 1000 + 1, b
+        assert abs(boxes[0]["width"] - boxes[1]["width"]) < 1 and abs(boxes[0]["height"] - boxes[1]["height"]) < 1
+        assert canvas["width"] >= 240 and canvas["x"] >= boxes[0]["x"] + boxes[0]["width"]
+    finally:
+        pg.close()

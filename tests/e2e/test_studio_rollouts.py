@@ -1,14 +1,19 @@
-"""The rollout browser in the browser: a 300-frame episode opens within 2 s, the timeline scrubs and plays."""
+"""The rollout browser in the browser: a 300-frame episode opens within 2 s in the big camera views, the
+timeline scrubs and plays, the plots' playhead follows, and /replay?episode=&frame= opens it at a frame."""
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from obeyed_core.record import EpisodeRecorder
 
@@ -42,7 +47,21 @@ def long_episode(studio: Any) -> Path:
 
 
 def _rollout_src(page: Any, view: str) -> str:
-    return page.locator(f"xpath=//p[text()='{view} (recorded)']/following::img[1]").get_attribute("src") or ""
+    """The src of a big camera view, which shows the replayed frames."""
+    nth = 1 if view == "base" else 2
+    return page.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{nth}]").get_attribute("src") or ""
+
+
+def _pixels(locator: Any) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB"), np.int16)
+
+
+def _orange_x(plot: Any) -> float:
+    """Mean x of the playhead's orange pixels in a plot's canvas."""
+    px = _pixels(plot)
+    mask = (np.abs(px[..., 0] - 232) < 30) & (np.abs(px[..., 1] - 89) < 30) & (px[..., 2] < 60)
+    assert mask.sum() > 20, "no playhead drawn in the plot"
+    return float(np.nonzero(mask)[1].mean())
 
 
 def _frame_text(page: Any) -> str:
@@ -57,9 +76,11 @@ def test_a_300_frame_episode_opens_within_2s_and_scrubs(ui: Any, studio: Any, lo
     ui.click_tab("Rollouts")
     page.get_by_role("button", name="Refresh catalog").click()
     t0 = time.monotonic()
-    ui.select("Episode", long_episode.name)
+    label = ui.until(lambda: studio.rollouts.label_of(long_episode.name), what="the episode in the picker")
+    assert label.startswith("✓ success") and "synthetic replay" in label and f"{FRAMES} frames" in label
+    ui.select("Episode", label)
     ui.until(lambda: f"Frames: {FRAMES} over" in page.locator("body").inner_text(), what="the episode metadata")
-    page.locator("xpath=//p[text()='base (recorded)']/following::img[1][starts-with(@src, 'blob:')]").wait_for()
+    ui.until(lambda: studio.live.views.replaying == long_episode.name, what="the replay in the big views")
     browser_s = time.monotonic() - t0
     cur = ui.until(lambda: (c := studio.rollouts.current) and c.path == long_episode and np.isfinite(c.open_s) and c,
                    what="the open to finish")
@@ -69,13 +90,21 @@ def test_a_300_frame_episode_opens_within_2s_and_scrubs(ui: Any, studio: Any, lo
     assert server_s <= 2.0
     assert "synthetic replay" in page.locator("body").inner_text()
     ui.until(lambda: "Frame 0 / 299" in _frame_text(page), what="frame 0")
+    time.sleep(1.0)
+    top = _pixels(ui.live_image("Base"))[:8]  # the orange "REPLAY: <episode>" strip above the recorded frame
+    assert (np.abs(top - np.array([200, 90, 10])).max(axis=2) < 40).mean() > 0.5, "no REPLAY strip in the view"
     src0 = _rollout_src(page, "base")
+    plot = page.locator(".u-wrap canvas").first
+    plot.scroll_into_view_if_needed()
+    head0 = _orange_x(plot)
 
     slider = page.get_by_role("slider").last
     slider.focus()
     slider.press("End")
     ui.until(lambda: "Frame 299 / 299" in _frame_text(page), what="scrub to the end")
     ui.until(lambda: _rollout_src(page, "base") != src0, what="the recorded image to change")
+    time.sleep(0.5)
+    assert _orange_x(plot) > head0 + 50, "the playhead did not move to the end of the plot"
     for _ in range(3):
         slider.press("ArrowLeft")
         time.sleep(0.2)
@@ -90,6 +119,7 @@ def test_a_300_frame_episode_opens_within_2s_and_scrubs(ui: Any, studio: Any, lo
     ui.close_notifications()
     page.screenshot(path=str(artifacts / "rollouts_depth.png"))
     ui.select("Rollout layer", "VLM selection")
+    slider.scroll_into_view_if_needed()
     page.get_by_role("button", name=">", exact=True).click()
     ui.until(lambda: int(_frame_text(page).split()[1]) == frame + 1, what="frame step forward")
     page.get_by_role("button", name="play", exact=True).click()
@@ -120,5 +150,22 @@ def test_an_expert_run_from_the_buttons_is_recorded_and_opens(ui: Any, studio: A
     assert all(r["status"] == "ok" and r["frames"] > 0 and r["outcome"] is not None for r in rows)
     ui.click_tab("Rollouts")
     ui.page.get_by_role("button", name="Refresh catalog").click()
-    ui.select("Episode", Path(rows[0]["path"]).name)
+    ui.select("Episode", ui.until(lambda: studio.rollouts.label_of(Path(rows[0]["path"]).name), what="its entry"))
     ui.until(lambda: "scripted expert" in ui.page.locator("body").inner_text(), what="the expert episode")
+
+
+def test_the_replay_url_opens_an_episode_at_a_frame(ui: Any, studio: Any, long_episode: Path) -> None:
+    """The link the evaluation report writes: /replay on the web app opens the episode at the frame in the
+    studio's views and redirects to the studio page; an unknown episode is a 404 that says what to check."""
+    url = f"{studio.api_url}/replay?episode={long_episode.name}&frame=42"
+    with urllib.request.urlopen(url, timeout=30) as r:
+        assert r.status == 200 and r.url.rstrip("/") == studio.url.rstrip("/")  # followed the redirect
+    cur = studio.rollouts.current
+    assert cur is not None and cur.path.name == long_episode.name
+    ui.until(lambda: "Frame 42 / 299" in _frame_text(ui.page), what="frame 42 in the browser")
+    assert studio.live.views.replaying == long_episode.name
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(f"{studio.api_url}/replay?episode=nope.mcap&frame=1", timeout=30)
+    assert err.value.code == 404 and "no recording" in err.value.read().decode()
+    ui.page.get_by_role("button", name="Back to live").click()
+    ui.until(lambda: studio.live.views.replaying is None, what="the live stream back in the views")

@@ -123,7 +123,7 @@ def test_tables_count_successes_with_wilson_intervals_and_list_failures() -> Non
     assert t["absent"][0]["all"]["rate"] == 1.0
     (fail,) = t["failures"]
     assert fail["episode"] == 2 and fail["frame"] == 7 and fail["recording"].endswith("002.mcap")
-    assert fail["url"] == f"{report.STUDIO_URL}/?episode={fail['recording']}&frame=7"
+    assert fail["url"] == f"{report.STUDIO_URL}/replay?episode={fail['recording']}&frame=7"
     rt = t["runtime"][0]
     assert rt["policy"] == "grounded-geometric" and rt["stages_ms"]["geometric"] == 2.0 and rt["vlm_ms_per_call"] == 0.5
     assert (rt["expert_rollout_s"], rt["expert_episodes"], rt["rollout_s"]) == (2.0, 1, 3.0)  # paired by scene

@@ -1,0 +1,260 @@
+"""The studio's two big camera views, per browser: layout, enlarge, and live or replayed frames in them.
+
+viser shows a GUI image at most at its own pixel width (CSS `max-width: 100%`, never upscaled), so a view is
+only as large as the JPEG we send. Each browser (viser client) therefore gets its own two camera panels,
+docked left, and the frames are resized for it to the width its layout gives a view: aspect-fit to the
+browser's window height (read from the 3D canvas size the client reports) and to its width. The layout the
+operator picks is kept in that browser's localStorage (viser's `client.local_storage`) and restored when it
+reconnects. Clicking a view's "enlarge" control shows that view alone, as large as the window allows; "both"
+brings the pair back.
+
+Frames come from one source at a time: the live display loop, or the rollout browser while it replays an
+episode ("REPLAY: <episode>" stacked above each frame). Live frames pushed during a replay are dropped, so
+leaving the replay restores the live stream with the next snapshot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import viser
+
+from app.layers import caption_strip
+from obeyed_core.types import VIEWS, View
+
+#: Layouts the operator picks from: both views stacked, as large as the window height allows, beside a
+#: smaller 3D view; or the 3D view large beside small camera views. (Side-by-side docked panels are not
+#: offered: viser 1.1.1 splits a two-column left region unevenly, whatever width is sent.)
+LAYOUTS = ("cameras + 3D", "3D")
+DEFAULT_LAYOUT = "cameras + 3D"
+FOCUS = ("both", "base", "wrist")
+STORAGE_KEY = "obeyed.studio.layout"
+CONTROL_PANEL_WIDTH = 430  # px: the control panel docked right (studio.py)
+PANEL_CHROME_H = 74  # px: a docked panel's drag bar, header and bottom margin (measured in Chromium)
+IMAGE_PAD_H = 8  # px: below each image
+PANEL_PAD_W = 24  # px: panel padding beside the image
+MIN_3D_W = 240  # px: the 3D view keeps at least this much beside the cameras
+SMALL_VIEW_W = 300  # px: each view in the "3D" layout
+MIN_VIEW_W = 240
+JPEG_QUALITY = 80
+PAD_GREY = 24
+DEFAULT_WINDOW = (1600, 1000)  # until the browser reports its canvas size
+REPLAY_COLOR = (200, 90, 10)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a browser's camera views go: the views shown (stacked in one panel docked left), the left
+    region's width and each view's width."""
+
+    shown: tuple[View, ...]
+    region_w: int
+    view_w: int
+
+
+def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -> Placement:
+    """The geometry of `layout` with `focus` ("both" or one view) in a window of `window` = (w, h) px.
+
+    `aspect` is a frame's height / width (caption strip included). Stacked views share the window height;
+    a view is never wider than its share of the height allows (aspect-fit), nor than the width left of the
+    control panel and a minimal 3D view."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+    if focus not in FOCUS:
+        raise ValueError(f"unknown focus {focus!r}; expected one of {FOCUS}")
+    win_w, win_h = window
+    free_w = max(2 * MIN_VIEW_W, win_w - CONTROL_PANEL_WIDTH - PANEL_PAD_W)  # left of the controls
+    keep_3d = MIN_3D_W
+    if focus != "both":  # one view alone, as large as the window allows
+        w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - IMAGE_PAD_H) / aspect))
+        return Placement((focus,), max(MIN_VIEW_W, w) + PANEL_PAD_W, max(MIN_VIEW_W, w))  # type: ignore[arg-type]
+    if layout == "3D":
+        return Placement(VIEWS, SMALL_VIEW_W + PANEL_PAD_W, SMALL_VIEW_W)
+    w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - 2 * IMAGE_PAD_H) / (2 * aspect)))
+    return Placement(VIEWS, max(MIN_VIEW_W, w) + PANEL_PAD_W, max(MIN_VIEW_W, w))
+
+
+def fit_box(img: np.ndarray, width: int, height: int) -> np.ndarray:
+    """`img` scaled to fit `width` x `height` (aspect kept) and centred on a dark pad of exactly that size.
+
+    Every frame of a view then has the same size whatever its layer's caption strips, so the page layout
+    never jumps and a view never overflows its share of the window."""
+    h, w = img.shape[:2]
+    if (w, h) == (width, height):
+        return img
+    s = min(width / w, height / h)
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    small = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR if s > 1 else cv2.INTER_AREA)
+    if (nw, nh) == (width, height):
+        return small
+    out = np.full((height, width, 3), PAD_GREY, np.uint8)
+    y, x = (height - nh) // 2, (width - nw) // 2
+    out[y:y + nh, x:x + nw] = small
+    return out
+
+
+def replay_banner(img: np.ndarray, text: str) -> np.ndarray:
+    """`img` with an orange "REPLAY: ..." strip stacked on top, so a replayed frame is never taken for live."""
+    return np.vstack([caption_strip(img.shape[1], img.shape[0], text, REPLAY_COLOR), img])
+
+
+@dataclass
+class ClientViews:
+    """One browser's camera panels and view controls."""
+
+    client: viser.ClientHandle
+    layout: str = DEFAULT_LAYOUT
+    focus: str = "both"
+    window: tuple[int, int] = DEFAULT_WINDOW
+    placed: Placement | None = None
+    panels: list[viser.PanelHandle] = field(default_factory=list)
+    images: dict[View, viser.GuiImageHandle] = field(default_factory=dict)
+    controls: tuple[viser.GuiButtonGroupHandle, viser.GuiButtonGroupHandle] | None = None
+
+
+class CameraViews:
+    """Every connected browser's camera views (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, blank: np.ndarray) -> None:
+        self.server = server
+        self._lock = threading.RLock()
+        self._clients: dict[int, ClientViews] = {}
+        self._last: dict[View, np.ndarray] = {v: blank for v in VIEWS}
+        h, w = blank.shape[:2]
+        #: Height / width of every view's frame: the camera image and one caption strip.
+        self.aspect = (h + caption_strip(w, h, "x", (0, 0, 0)).shape[0]) / w
+        #: The server-scoped folder (in the control panel) each browser's layout buttons go into.
+        self.controls_folder: viser.GuiFolderHandle | None = None
+        self.replaying: str | None = None  # the episode shown instead of the live stream
+        self.frames_sent: dict[View, int] = {v: 0 for v in VIEWS}
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+
+    # ------------------------------------------------------------------------------------------ clients
+    def _connect(self, client: viser.ClientHandle) -> None:
+        cv = ClientViews(client)
+        with self._lock:
+            self._clients[client.client_id] = cv
+        client.camera.on_update(lambda _c: self._resized(cv))
+        self._rebuild(cv)
+        # The saved layout is read off viser's event loop: the answer arrives on that loop.
+        threading.Thread(target=self._restore, args=(cv,), name="obeyed-views-restore", daemon=True).start()
+
+    def _restore(self, cv: ClientViews) -> None:
+        try:
+            saved = cv.client.local_storage.get_item(STORAGE_KEY, timeout=5.0)
+        except (RuntimeError, TimeoutError):
+            return  # a browser that blocks localStorage (or left) keeps the default layout
+        if saved in LAYOUTS and saved != cv.layout:
+            cv.layout = saved
+            self._rebuild(cv)
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients.pop(client.client_id, None)
+
+    def _window_of(self, cv: ClientViews) -> tuple[int, int]:
+        cam = cv.client.camera
+        try:
+            cw, ch = int(cam.image_width), int(cam.image_height)
+        except Exception:
+            return cv.window
+        if cw <= 0 or ch <= 0:
+            return cv.window
+        region = cv.placed.region_w if cv.placed is not None else 0
+        return cw + region + CONTROL_PANEL_WIDTH, ch  # the canvas spans the height between the docks
+
+    def _resized(self, cv: ClientViews) -> None:
+        win = self._window_of(cv)
+        if abs(win[0] - cv.window[0]) > 24 or abs(win[1] - cv.window[1]) > 24:
+            cv.window = win
+            self._rebuild(cv)
+
+    def set_layout(self, cv: ClientViews, layout: str, focus: str | None = None) -> None:
+        """Switch one browser's layout (kept in its localStorage) and/or focus, and redraw its panels."""
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+        if layout != cv.layout:
+            cv.client.local_storage.set_item(STORAGE_KEY, layout)
+        cv.layout, cv.focus = layout, focus or cv.focus
+        self._rebuild(cv)
+
+    def client_views(self, client_id: int) -> ClientViews | None:
+        return self._clients.get(client_id)
+
+    def _box(self, view_w: int) -> tuple[int, int]:
+        """A view's frame size at `view_w`: a camera image with one caption strip above it."""
+        return view_w, round(view_w * self.aspect)
+
+    def _rebuild(self, cv: ClientViews) -> None:
+        """(Re)create a browser's panels for its layout: fresh panels are placed exactly once."""
+        with self._lock:
+            p = placement(cv.layout, cv.focus, cv.window, self.aspect)
+            if p == cv.placed and cv.panels:
+                return
+            for panel in cv.panels:
+                with contextlib.suppress(Exception):
+                    panel.remove()
+            cv.panels, cv.images, cv.placed = [], {}, p
+            gui = cv.client.gui
+            panel = gui.add_panel()
+            with panel.add_tab(" + ".join(p.shown) + (" cameras" if len(p.shown) > 1 else " camera"), viser.Icon.CAMERA):
+                for view in p.shown:
+                    cv.images[view] = gui.add_image(fit_box(self._last[view], *self._box(p.view_w)), label=None,
+                                                    format="jpeg", jpeg_quality=JPEG_QUALITY)
+            panel.dock_left()
+            panel.set_width(p.region_w)
+            cv.panels.append(panel)
+            self._build_controls(cv)
+
+    def _build_controls(self, cv: ClientViews) -> None:
+        """The per-browser layout and enlarge buttons, at the top of the control panel's Views folder."""
+        if cv.controls is not None or self.controls_folder is None:
+            return
+        with self.controls_folder:
+            layout = cv.client.gui.add_button_group("Layout", LAYOUTS)
+            focus = cv.client.gui.add_button_group("Enlarge", FOCUS)
+        cv.controls = (layout, focus)
+
+        @layout.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self.set_layout(cv, e.target.value, focus="both")
+
+        @focus.on_click
+        def _(e: viser.GuiEvent) -> None:
+            self.set_layout(cv, cv.layout, focus=e.target.value)
+
+    # ------------------------------------------------------------------------------------------ frames
+    def push(self, frames: dict[View, np.ndarray], *, replay: str | None = None) -> bool:
+        """Show `frames` (view -> image at camera resolution) in every browser; False when dropped (a live
+        frame while an episode replays)."""
+        if replay is None and self.replaying is not None:
+            return False
+        with self._lock:
+            clients = list(self._clients.values())
+            for view, img in frames.items():
+                if replay is not None:
+                    img = replay_banner(img, f"REPLAY: {replay}")
+                self._last[view] = img
+                resized: dict[int, np.ndarray] = {}
+                for cv in clients:
+                    h = cv.images.get(view)
+                    if h is None or cv.placed is None:
+                        continue
+                    w = cv.placed.view_w
+                    if w not in resized:
+                        resized[w] = fit_box(img, *self._box(w))
+                    with contextlib.suppress(Exception):  # a browser closing mid-update
+                        h.image = resized[w]
+                self.frames_sent[view] += 1
+        return True
+
+    def enter_replay(self, name: str) -> None:
+        self.replaying = name
+
+    def leave_replay(self) -> None:
+        self.replaying = None

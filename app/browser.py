@@ -15,6 +15,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from app.views import panel_title
+from obeyed_core.types import VIEWS
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
@@ -50,9 +53,15 @@ def chromium_context() -> Iterator[Any]:
 
 
 def live_image(pg: Any, view: str) -> Any:
-    """The <img> of a big camera view ("Base" / "Wrist"): the camera panel shows base above wrist."""
-    nth = 1 if view.lower() == "base" else 2
-    return pg.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{nth}]")
+    """The <img> of a big camera view ("Base" / "Wrist"), found by the camera panel's tab title: the
+    first (base) or second (wrist) image after "base + wrist cameras", or the only one after
+    "<view> camera" while that view is enlarged. One panel exists per browser, so one image matches."""
+    v = view.lower()
+    if v not in VIEWS:
+        raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
+    both, alone = panel_title(VIEWS), panel_title((v,))  # type: ignore[arg-type]
+    return pg.locator(f"xpath=//*[text()='{both}']/following::img[{VIEWS.index(v) + 1}]"
+                      f" | //*[text()='{alone}']/following::img[1]")
 
 
 def record_src_changes(pg: Any, locators: list[Any], seconds: float) -> list[list[float]]:

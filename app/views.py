@@ -46,6 +46,12 @@ DEFAULT_WINDOW = (1600, 1000)  # until the browser reports its canvas size
 REPLAY_COLOR = (200, 90, 10)
 
 
+def panel_title(shown: tuple[View, ...]) -> str:
+    """The camera panel's tab title: it names the views shown, in order, so browser tests and
+    `obeyed bench studio` find each view's <img> by it (viser gives a GUI image no alt text or id)."""
+    return " + ".join(shown) + (" cameras" if len(shown) > 1 else " camera")
+
+
 @dataclass(frozen=True)
 class Placement:
     """Where a browser's camera views go: the views shown (stacked in one panel docked left), the left
@@ -158,6 +164,9 @@ class CameraViews:
             self._clients.pop(client.client_id, None)
 
     def _window_of(self, cv: ClientViews) -> tuple[int, int]:
+        """The browser's window size: viser's 3D canvas spans the whole window, under the docked panels
+        (measured: a 1600 x 1000 page reports a 1600 x 1000 canvas), so the camera reports it directly.
+        Adding the docked widths to it would make the estimate grow with every wider layout it causes."""
         cam = cv.client.camera
         try:
             cw, ch = int(cam.image_width), int(cam.image_height)
@@ -165,8 +174,7 @@ class CameraViews:
             return cv.window
         if cw <= 0 or ch <= 0:
             return cv.window
-        region = cv.placed.region_w if cv.placed is not None else 0
-        return cw + region + CONTROL_PANEL_WIDTH, ch  # the canvas spans the height between the docks
+        return cw, ch
 
     def _resized(self, cv: ClientViews) -> None:
         win = self._window_of(cv)
@@ -202,7 +210,7 @@ class CameraViews:
             cv.panels, cv.images, cv.placed = [], {}, p
             gui = cv.client.gui
             panel = gui.add_panel()
-            with panel.add_tab(" + ".join(p.shown) + (" cameras" if len(p.shown) > 1 else " camera"), viser.Icon.CAMERA):
+            with panel.add_tab(panel_title(p.shown), viser.Icon.CAMERA):
                 for view in p.shown:
                     cv.images[view] = gui.add_image(fit_box(self._last[view], *self._box(p.view_w)), label=None,
                                                     format="jpeg", jpeg_quality=JPEG_QUALITY)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.rollouts import resolve_episode, with_playhead
-from app.views import fit_box, placement
+from app.views import CameraViews, ClientViews, Placement, fit_box, placement
 
 ASPECT = 290 / 360  # a 360 x 270 camera image with one caption strip
 
@@ -53,3 +53,18 @@ def test_resolve_episode_names_its_fix(tmp_path: Path) -> None:
         resolve_episode(tmp_path, "b.mcap")
     with pytest.raises(ValueError, match="NAME.mcap"):
         resolve_episode(tmp_path, "../etc/passwd")
+
+
+class _Camera:
+    image_width, image_height = 1280, 800
+
+
+class _Client:
+    camera = _Camera()
+
+
+def test_the_window_is_the_canvas_size_whatever_the_docked_panels() -> None:
+    """viser's canvas spans the whole window under the docks: adding the docks' widths to it overestimated
+    the window (2620 px for a 1600 px page), and the estimate grew with each wider layout it caused."""
+    cv = ClientViews(_Client(), placed=Placement(("base", "wrist"), 590, 566))  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]

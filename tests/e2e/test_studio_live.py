@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from app.browser import live_image
 from app.layers import LAYER_LABELS, LAYERS
 
 pytestmark = pytest.mark.e2e
@@ -52,6 +53,10 @@ def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:
             ui.select(f"{view} layer", LAYER_LABELS[layer])
         time.sleep(1.2)  # a few frames in the new layer
         ui.close_notifications()
+        for v in ("Base", "Wrist"):  # which <img> is read: where it is and its current src
+            box, src = ui.live_image(v).bounding_box(), ui.live_image(v).get_attribute("src") or ""
+            print(f"\n[e2e] {layer} {v}: <img> at x={box['x']:.0f} y={box['y']:.0f} w={box['width']:.0f} "
+                  f"src ...{src[-12:]}")
         shots[layer] = {v: _pixels(ui.live_image(v)) for v in ("Base", "Wrist")}
         page.screenshot(path=str(artifacts / f"layer_{layer}.png"))
     for view in ("Base", "Wrist"):
@@ -88,8 +93,7 @@ def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_contex
         pg.goto(studio.url)
         pg.wait_for_function("document.querySelectorAll('img[src^=\"blob:\"]').length >= 2", timeout=60_000)
         time.sleep(2.0)
-        boxes = [pg.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{i}]").bounding_box()
-                 for i in (1, 2)]
+        boxes = [live_image(pg, v).bounding_box() for v in ("Base", "Wrist")]
         canvas = pg.locator("canvas[data-engine]").bounding_box()
         pg.screenshot(path=str(artifacts / "views_1600x1000.png"))
         print(f"\n[e2e] views at 1600x1000: {[round(b['width']) for b in boxes]} px wide, 3D {canvas['width']:.0f} px")

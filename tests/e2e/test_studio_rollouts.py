@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from app.browser import live_image
 from obeyed_core.record import EpisodeRecorder
 
 pytestmark = pytest.mark.e2e
@@ -48,8 +49,7 @@ def long_episode(studio: Any) -> Path:
 
 def _rollout_src(page: Any, view: str) -> str:
     """The src of a big camera view, which shows the replayed frames."""
-    nth = 1 if view == "base" else 2
-    return page.locator(f"xpath=//*[text()='base + wrist cameras']/following::img[{nth}]").get_attribute("src") or ""
+    return live_image(page, view).get_attribute("src") or ""
 
 
 def _pixels(locator: Any) -> np.ndarray:

@@ -47,6 +47,9 @@ def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> Non
 
 def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:
     page = ui.page
+    # An episode ended by an earlier test refreshes the rollout catalog; if that opened an episode, the views
+    # would replay it and drop every live frame, so all layers would look the same.
+    assert ui.studio.live.views.replaying is None, f"the views replay {ui.studio.live.views.replaying}, not live"
     shots: dict[str, dict[str, np.ndarray]] = {}
     for layer in LAYERS:
         for view in ("Base", "Wrist"):

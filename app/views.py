@@ -47,9 +47,10 @@ REPLAY_COLOR = (200, 90, 10)
 
 
 def panel_title(shown: tuple[View, ...]) -> str:
-    """The camera panel's tab title: it names the views shown, in order, so browser tests and
-    `obeyed bench studio` find each view's <img> by it (viser gives a GUI image no alt text or id)."""
-    return " + ".join(shown) + (" cameras" if len(shown) > 1 else " camera")
+    """The camera panel's tab title: browser tests and `obeyed bench studio` find each view's <img> by it
+    (viser gives a GUI image no alt text or id), so it must be text nothing else on the page shows: the 3D
+    view's frustum labels already read "base camera" and "wrist camera"."""
+    return " + ".join(shown) + " cameras" if len(shown) > 1 else f"{shown[0]} camera (enlarged)"
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,7 @@ class ClientViews:
     focus: str = "both"
     window: tuple[int, int] = DEFAULT_WINDOW
     placed: Placement | None = None
+    canvas: tuple[int, int] = (1, 1)  # the canvas size the browser last reported at full resolution
     panels: list[viser.PanelHandle] = field(default_factory=list)
     images: dict[View, viser.GuiImageHandle] = field(default_factory=dict)
     controls: tuple[viser.GuiButtonGroupHandle, viser.GuiButtonGroupHandle] | None = None
@@ -174,6 +176,12 @@ class CameraViews:
             return cv.window
         if cw <= 0 or ch <= 0:
             return cv.window
+        seen_w, seen_h = cv.canvas
+        if cw < seen_w and abs(cw / ch - seen_w / seen_h) < 0.02:
+            # The same shape, smaller: viser lowered the canvas resolution (its adaptive pixel ratio, down to
+            # 0.75x when the page draws slowly), not the window. Sizing to that would shrink the views.
+            return cv.window
+        cv.canvas = (cw, ch)
         return cw, ch
 
     def _resized(self, cv: ClientViews) -> None:

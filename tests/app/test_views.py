@@ -68,3 +68,15 @@ def test_the_window_is_the_canvas_size_whatever_the_docked_panels() -> None:
     the window (2620 px for a 1600 px page), and the estimate grew with each wider layout it caused."""
     cv = ClientViews(_Client(), placed=Placement(("base", "wrist"), 590, 566))  # type: ignore[arg-type]
     assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
+
+
+def test_a_lower_canvas_resolution_is_not_a_smaller_window() -> None:
+    """viser drops its canvas resolution to 0.75x when the page draws slowly; the views must not shrink."""
+    client = _Client()
+    cv = ClientViews(client)  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
+    cv.window = (1280, 800)
+    client.camera = type("Slow", (), {"image_width": 960, "image_height": 600})()  # type: ignore[misc]
+    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
+    client.camera = type("Narrow", (), {"image_width": 900, "image_height": 800})()  # type: ignore[misc]
+    assert CameraViews._window_of(None, cv) == (900, 800)  # type: ignore[arg-type]

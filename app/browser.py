@@ -53,15 +53,12 @@ def chromium_context() -> Iterator[Any]:
 
 
 def live_image(pg: Any, view: str) -> Any:
-    """The <img> of a big camera view ("Base" / "Wrist"), found by the camera panel's tab title: the
-    first (base) or second (wrist) image after "base + wrist cameras", or the only one after
-    "<view> camera" while that view is enlarged. One panel exists per browser, so one image matches."""
+    """The <img> of a big camera view ("Base" / "Wrist"): the first (base) or second (wrist) image after the
+    camera panel's tab title "base + wrist cameras" (text nothing else on the page shows)."""
     v = view.lower()
     if v not in VIEWS:
         raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
-    both, alone = panel_title(VIEWS), panel_title((v,))  # type: ignore[arg-type]
-    return pg.locator(f"xpath=//*[text()='{both}']/following::img[{VIEWS.index(v) + 1}]"
-                      f" | //*[text()='{alone}']/following::img[1]")
+    return pg.locator(f"xpath=//*[text()='{panel_title(VIEWS)}']/following::img[{VIEWS.index(v) + 1}]")
 
 
 def record_src_changes(pg: Any, locators: list[Any], seconds: float) -> list[list[float]]:

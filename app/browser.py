@@ -15,6 +15,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from app.views import panel_title
+from obeyed_core.types import VIEWS
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
@@ -50,8 +53,12 @@ def chromium_context() -> Iterator[Any]:
 
 
 def live_image(pg: Any, view: str) -> Any:
-    """The <img> of a live camera panel ("Base" / "Wrist"): the first image after its layer dropdown."""
-    return pg.locator(f"xpath=//label[text()='{view} layer']/following::img[1]")
+    """The <img> of a big camera view ("Base" / "Wrist"): the first (base) or second (wrist) image after the
+    camera panel's tab title "base + wrist cameras" (text nothing else on the page shows)."""
+    v = view.lower()
+    if v not in VIEWS:
+        raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
+    return pg.locator(f"xpath=//*[text()='{panel_title(VIEWS)}']/following::img[{VIEWS.index(v) + 1}]")
 
 
 def record_src_changes(pg: Any, locators: list[Any], seconds: float) -> list[list[float]]:

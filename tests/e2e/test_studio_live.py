@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from app.browser import live_image
 from app.layers import LAYER_LABELS, LAYERS
 
 pytestmark = pytest.mark.e2e
@@ -51,12 +52,19 @@ def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> Non
 
 def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:
     page = ui.page
+    # An episode ended by an earlier test refreshes the rollout catalog; if that opened an episode, the views
+    # would replay it and drop every live frame, so all layers would look the same.
+    assert ui.studio.live.views.replaying is None, f"the views replay {ui.studio.live.views.replaying}, not live"
     shots: dict[str, dict[str, np.ndarray]] = {}
     for layer in LAYERS:
         for view in ("Base", "Wrist"):
             ui.select(f"{view} layer", LAYER_LABELS[layer])
         time.sleep(1.2)  # a few frames in the new layer
         ui.close_notifications()
+        for v in ("Base", "Wrist"):  # which <img> is read: where it is and its current src
+            box, src = ui.live_image(v).bounding_box(), ui.live_image(v).get_attribute("src") or ""
+            print(f"\n[e2e] {layer} {v}: <img> at x={box['x']:.0f} y={box['y']:.0f} w={box['width']:.0f} "
+                  f"src ...{src[-12:]}")
         shots[layer] = {v: _pixels(ui.live_image(v)) for v in ("Base", "Wrist")}
         page.screenshot(path=str(artifacts / f"layer_{layer}.png"))
     for view in ("Base", "Wrist"):
@@ -82,3 +90,24 @@ def test_status_panel_names_the_sim_oracle_and_the_gate(ui: Any) -> None:
     st = ui.api("/api/status")
     assert st["vlm"] == "sim oracle" and st["grounded"] and st["instruction"]
     assert ui.api("/healthz") == {"ok": True}
+
+
+def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_context: Any, artifacts: Path) -> None:
+    """The camera views come first: at 1600 x 1000 each is at least 560 px wide, both the same size, with
+    the 3D view beside them (the user's review found a 201 px base view)."""
+    pg = browser_context.new_page()  # a persistent context takes the size per page, not at new_page
+    pg.set_viewport_size({"width": 1600, "height": 1000})
+    try:
+        pg.goto(studio.url)
+        pg.wait_for_function("document.querySelectorAll('img[src^=\"blob:\"]').length >= 2", timeout=60_000)
+        time.sleep(2.0)
+        boxes = [live_image(pg, v).bounding_box() for v in ("Base", "Wrist")]
+        canvas = pg.locator("canvas[data-engine]").bounding_box()
+        pg.screenshot(path=str(artifacts / "views_1600x1000.png"))
+        print(f"\n[e2e] views at 1600x1000: {[round(b['width']) for b in boxes]} px wide, 3D {canvas['width']:.0f} px")
+        for b in boxes:
+            assert b["width"] >= 560 and b["y"] + b["height"] <= 1000 + 1, b
+        assert abs(boxes[0]["width"] - boxes[1]["width"]) < 1 and abs(boxes[0]["height"] - boxes[1]["height"]) < 1
+        assert canvas["width"] >= 240 and canvas["x"] >= boxes[0]["x"] + boxes[0]["width"]
+    finally:
+        pg.close()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from dataclasses import dataclass, field
 
 import cv2
@@ -34,6 +35,11 @@ DEFAULT_LAYOUT = "cameras + 3D"
 FOCUS = ("both", "base", "wrist")
 STORAGE_KEY = "obeyed.studio.layout"
 CONTROL_PANEL_WIDTH = 430  # px: the control panel docked right (studio.py)
+#: px the right dock takes from the 3D canvas: the control panel and its margin (measured in Chromium: a 1600 px
+#: page with a 590 px left region reports a 572 px canvas, with a 264 px one an 898 px canvas).
+RIGHT_DOCK_W = CONTROL_PANEL_WIDTH + 8
+#: s after a panel width change during which canvas reports may still show the old width: re-read after it.
+SETTLE_S = 0.8
 PANEL_CHROME_H = 74  # px: a docked panel's drag bar, header and bottom margin (measured in Chromium)
 IMAGE_PAD_H = 8  # px: below each image
 PANEL_PAD_W = 24  # px: panel padding beside the image
@@ -122,6 +128,8 @@ class ClientViews:
     panels: list[viser.PanelHandle] = field(default_factory=list)
     images: dict[View, viser.GuiImageHandle] = field(default_factory=dict)
     controls: tuple[viser.GuiButtonGroupHandle, viser.GuiButtonGroupHandle] | None = None
+    changed_at: float = 0.0  # time.monotonic() of the last panel width change
+    recheck: threading.Timer | None = None  # re-reads the canvas once the last width change has settled
 
 
 class CameraViews:
@@ -148,7 +156,7 @@ class CameraViews:
         with self._lock:
             self._clients[client.client_id] = cv
         client.camera.on_update(lambda _c: self._resized(cv))
-        self._rebuild(cv)
+        self._apply(cv)
         # The saved layout is read off viser's event loop: the answer arrives on that loop.
         threading.Thread(target=self._restore, args=(cv,), name="obeyed-views-restore", daemon=True).start()
 
@@ -159,16 +167,19 @@ class CameraViews:
             return  # a browser that blocks localStorage (or left) keeps the default layout
         if saved in LAYOUTS and saved != cv.layout:
             cv.layout = saved
-            self._rebuild(cv)
+            self._apply(cv)
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._clients.pop(client.client_id, None)
+            cv = self._clients.pop(client.client_id, None)
+        if cv is not None and cv.recheck is not None:
+            cv.recheck.cancel()
 
     def _window_of(self, cv: ClientViews) -> tuple[int, int]:
-        """The browser's window size: viser's 3D canvas spans the whole window, under the docked panels
-        (measured: a 1600 x 1000 page reports a 1600 x 1000 canvas), so the camera reports it directly.
-        Adding the docked widths to it would make the estimate grow with every wider layout it causes."""
+        """The browser's window size from the 3D canvas size its camera reports: the canvas fills the height
+        and the width between the docked panels, so the window is that width plus both docks. (Before the
+        page has docked its panels the canvas spans the whole window; the estimate is then too wide, which
+        the height-fit of the views absorbs, and the next report, after the docks, corrects it.)"""
         cam = cv.client.camera
         try:
             cw, ch = int(cam.image_width), int(cam.image_height)
@@ -182,13 +193,30 @@ class CameraViews:
             # 0.75x when the page draws slowly), not the window. Sizing to that would shrink the views.
             return cv.window
         cv.canvas = (cw, ch)
-        return cw, ch
+        left = cv.placed.region_w if cv.placed is not None else 0
+        return cw + left + RIGHT_DOCK_W, ch
 
     def _resized(self, cv: ClientViews) -> None:
-        win = self._window_of(cv)
-        if abs(win[0] - cv.window[0]) > 24 or abs(win[1] - cv.window[1]) > 24:
-            cv.window = win
-            self._rebuild(cv)
+        """A canvas report: refit the views to the window it implies, once the last width change has settled
+        (a report sent before the page applied it would imply the wrong window)."""
+        with self._lock:
+            wait = cv.changed_at + SETTLE_S - time.monotonic()
+            if wait > 0:
+                if cv.recheck is None:
+                    cv.recheck = threading.Timer(wait, self._recheck, (cv,))
+                    cv.recheck.daemon = True
+                    cv.recheck.start()
+                return
+            win = self._window_of(cv)
+            if abs(win[0] - cv.window[0]) > 24 or abs(win[1] - cv.window[1]) > 24:
+                cv.window = win
+                self._apply(cv)
+
+    def _recheck(self, cv: ClientViews) -> None:
+        with self._lock:
+            cv.recheck = None
+        if cv.client.client_id in self._clients:
+            self._resized(cv)
 
     def set_layout(self, cv: ClientViews, layout: str, focus: str | None = None) -> None:
         """Switch one browser's layout (kept in its localStorage) and/or focus, and redraw its panels."""
@@ -197,7 +225,7 @@ class CameraViews:
         if layout != cv.layout:
             cv.client.local_storage.set_item(STORAGE_KEY, layout)
         cv.layout, cv.focus = layout, focus or cv.focus
-        self._rebuild(cv)
+        self._apply(cv)
 
     def client_views(self, client_id: int) -> ClientViews | None:
         return self._clients.get(client_id)
@@ -206,12 +234,27 @@ class CameraViews:
         """A view's frame size at `view_w`: a camera image with one caption strip above it."""
         return view_w, round(view_w * self.aspect)
 
-    def _rebuild(self, cv: ClientViews) -> None:
-        """(Re)create a browser's panels for its layout: fresh panels are placed exactly once."""
+    def _apply(self, cv: ClientViews) -> None:
+        """Fit a browser's panel to its layout: a new width for the same views resizes the panel and its
+        frames in place (the page keeps its <img> elements); other views shown rebuild the panel."""
         with self._lock:
             p = placement(cv.layout, cv.focus, cv.window, self.aspect)
             if p == cv.placed and cv.panels:
                 return
+            cv.changed_at = time.monotonic()
+            if cv.placed is not None and cv.placed.shown == p.shown and cv.panels:
+                if p.region_w != cv.placed.region_w:
+                    cv.panels[0].set_width(p.region_w)
+                cv.placed = p
+                for view, handle in cv.images.items():
+                    with contextlib.suppress(Exception):  # a browser closing mid-update
+                        handle.image = fit_box(self._last[view], *self._box(p.view_w))
+                return
+            self._rebuild(cv, p)
+
+    def _rebuild(self, cv: ClientViews, p: Placement) -> None:
+        """Create a browser's camera panel for placement `p`, replacing the old one."""
+        with self._lock:
             for panel in cv.panels:
                 with contextlib.suppress(Exception):
                     panel.remove()

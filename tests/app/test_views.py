@@ -63,20 +63,23 @@ class _Client:
     camera = _Camera()
 
 
-def test_the_window_is_the_canvas_size_whatever_the_docked_panels() -> None:
-    """viser's canvas spans the whole window under the docks: adding the docks' widths to it overestimated
-    the window (2620 px for a 1600 px page), and the estimate grew with each wider layout it caused."""
-    cv = ClientViews(_Client(), placed=Placement(("base", "wrist"), 590, 566))  # type: ignore[arg-type]
-    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
+def test_the_window_is_the_canvas_plus_both_docks() -> None:
+    """Measured in Chromium: the 3D canvas fills the width between the docks (a 1600 px page with a 590 px
+    left region reports a 572 px canvas); taking the canvas for the window made the views shrink to the
+    minimum, which left a wider canvas, and so on."""
+    client = _Client()
+    client.camera = type("Docked", (), {"image_width": 572, "image_height": 1000})()  # type: ignore[misc]
+    cv = ClientViews(client, placed=Placement(("base", "wrist"), 590, 566))  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (1600, 1000)  # type: ignore[arg-type]
 
 
 def test_a_lower_canvas_resolution_is_not_a_smaller_window() -> None:
     """viser drops its canvas resolution to 0.75x when the page draws slowly; the views must not shrink."""
     client = _Client()
-    cv = ClientViews(client)  # type: ignore[arg-type]
-    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
-    cv.window = (1280, 800)
+    cv = ClientViews(client, placed=Placement(("base", "wrist"), 300, 276))  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (1280 + 300 + 438, 800)  # type: ignore[arg-type]
+    cv.window = (2018, 800)
     client.camera = type("Slow", (), {"image_width": 960, "image_height": 600})()  # type: ignore[misc]
-    assert CameraViews._window_of(None, cv) == (1280, 800)  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (2018, 800)  # type: ignore[arg-type]
     client.camera = type("Narrow", (), {"image_width": 900, "image_height": 800})()  # type: ignore[misc]
-    assert CameraViews._window_of(None, cv) == (900, 800)  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (900 + 300 + 438, 800)  # type: ignore[arg-type]

@@ -13,12 +13,23 @@ from PIL import Image
 
 from app.browser import live_image
 from app.layers import LAYER_LABELS, LAYERS
+from app.views import PAD_GREY
 
 pytestmark = pytest.mark.e2e
 
 
 def _pixels(locator: Any) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(locator.screenshot())).convert("RGB"), np.int16)
+
+
+def _content_size(img: np.ndarray) -> tuple[int, int]:
+    """(h, w) of what a view shows inside its frame: every view's frame has one size, and an image of another
+    aspect is centred on the frame's flat pad (grey 24, JPEG-blurred). The element's screenshot has a light
+    1-2 px border, which is cut off first."""
+    img = img[3:-3, 3:-3]
+    off_pad = np.abs(img - PAD_GREY).max(axis=2) > 8
+    rows, cols = np.flatnonzero(off_pad.mean(axis=1) > 0.5), np.flatnonzero(off_pad.mean(axis=0) > 0.5)
+    return int(rows[-1] - rows[0] + 1), int(cols[-1] - cols[0] + 1)
 
 
 def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> None:
@@ -74,8 +85,8 @@ def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:
             assert other.shape[1] == rgb.shape[1] and other.shape[0] >= rgb.shape[0]
             body = other[other.shape[0] - rgb.shape[0]:]  # captions are stacked above the camera image
             assert np.abs(body - rgb).mean() > 2.0, f"{view}: layer {layer!r} looks like raw RGB in the browser"
-        h, w = shots["policy"][view].shape[:2]
-        assert abs(h - w) <= 2, f"{view}: the policy input should be square (224 x 224), shows {w} x {h}"
+        h, w = _content_size(shots["policy"][view])
+        assert 0.95 <= w / h <= 1.05, f"{view}: the policy input should be square (224 x 224), shows {w} x {h}"
     # Masked depth: most of the image is black (everything but the task objects and the arm).
     dark = (shots["depth"]["Base"].max(axis=2) < 20).mean()
     assert dark > 0.5, f"masked depth is only {dark:.0%} black"

@@ -5,7 +5,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup.sh"
 cd "$ROOT"
 echo "[test] ruff check"
-.venv/bin/ruff check obeyed_core app tests
+.venv/bin/ruff check obeyed_core app tests scripts
 echo "[test] mypy (obeyed_core, app; config in pyproject.toml)"
 .venv/bin/mypy
 echo "[test] pytest"

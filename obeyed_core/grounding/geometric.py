@@ -96,8 +96,8 @@ def project_mask(base: CameraFrame, mask: np.ndarray, wrist: CameraFrame,
     v0, v1 = max(int(v.min()) - r, 0), min(int(v.max()) + r + 1, wrist.height)
     patch = np.zeros((v1 - v0, u1 - u0), np.uint8)
     patch[v - v0, u - u0] = 1
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    footprint[v0:v1, u0:u1] = cv2.morphologyEx(patch, cv2.MORPH_CLOSE, k).astype(bool)
+    close_k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    footprint[v0:v1, u0:u1] = cv2.morphologyEx(patch, cv2.MORPH_CLOSE, close_k).astype(bool)
     return footprint, (slice(v0, v1), slice(u0, u1))
 
 

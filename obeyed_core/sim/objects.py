@@ -241,14 +241,25 @@ def role_rgb(spec: ObjectSpec, role: Role) -> Rgb:
     return {"body": spec.body_rgb, "label": spec.label_rgb, "cap": spec.cap_rgb}[role]
 
 
+def color_visuals(mesh: trimesh.Trimesh) -> trimesh.visual.ColorVisuals:
+    """The mesh's per-face colour store; every mesh built here is face-coloured, never textured."""
+    vis = mesh.visual
+    if not isinstance(vis, trimesh.visual.ColorVisuals):
+        raise TypeError(f"mesh {mesh.metadata.get('name', '?')!r} has {type(vis).__name__}, not face colours: "
+                        "build it with per-face colours (mesh.visual.face_colors = ...)")
+    return vis
+
+
 def object_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
     """Visual mesh, origin at the bottom centre, z up, face colours per body / label band / cap."""
     parts = []
     for seg in segments(spec):
         hull = _segment_hull(seg)
-        hull.visual.face_colors = np.tile(_rgba(role_rgb(spec, seg.role)), (len(hull.faces), 1))
+        color_visuals(hull).face_colors = np.tile(_rgba(role_rgb(spec, seg.role)), (len(hull.faces), 1))
         parts.append(hull)
     mesh = trimesh.util.concatenate(parts)
+    if not isinstance(mesh, trimesh.Trimesh):  # concatenate returns a Trimesh for a list of Trimesh
+        raise TypeError(f"{spec.name}: concatenating its segments gave {type(mesh).__name__}, not a Trimesh")
     mesh.metadata["name"] = spec.name
     return mesh
 
@@ -273,13 +284,16 @@ def split_by_color(mesh: trimesh.Trimesh) -> list[tuple[trimesh.Trimesh, tuple[f
     SAPIEN's `RenderShapeTriangleMesh` takes one material per mesh, so a face-coloured mesh is added as
     one render shape per colour.
     """
-    colors = np.asarray(mesh.visual.face_colors, np.uint8)
+    colors = np.asarray(color_visuals(mesh).face_colors, np.uint8)
     uniq, inverse = np.unique(colors, axis=0, return_inverse=True)
     out = []
     for i, c in enumerate(uniq):
         faces = np.flatnonzero(inverse.ravel() == i)
         sub = mesh.submesh([faces], append=True, repair=False)
-        out.append((sub, tuple(float(v) / 255.0 for v in c)))
+        if not isinstance(sub, trimesh.Trimesh):  # append=True joins the one face group into one mesh
+            raise TypeError(f"submesh with append=True gave {type(sub).__name__}, not a Trimesh")
+        r, g, b, a = (float(v) / 255.0 for v in c)
+        out.append((sub, (r, g, b, a)))
     return out
 
 
@@ -386,6 +400,11 @@ _SATURATED: tuple[Rgb, ...] = (
 CellColors = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+def _uniform(rgb: np.ndarray) -> CellColors:
+    """One colour for every cell."""
+    return lambda x, y: np.tile(rgb, (len(x), 1))
+
+
 def _grid(width: float, height: float, cell: float, colors: CellColors) -> trimesh.Trimesh:
     """A flat width x height grid in local xy (centred, normal +z); colors(x, y) -> N x 3 (0–1) per cell."""
     nx, ny = max(1, round(width / cell)), max(1, round(height / cell))
@@ -401,7 +420,7 @@ def _grid(width: float, height: float, cell: float, colors: CellColors) -> trime
     rgb = np.asarray(colors(gx.ravel(), gy.ravel()), float)
     rgba = np.c_[np.round(255 * np.clip(rgb, 0, 1)), np.full(len(rgb), 255)].astype(np.uint8)
     mesh = trimesh.Trimesh(verts, faces, process=False)
-    mesh.visual.face_colors = np.concatenate([rgba, rgba])
+    color_visuals(mesh).face_colors = np.concatenate([rgba, rgba])
     return mesh
 
 
@@ -527,7 +546,7 @@ def _papers(rng: np.random.Generator) -> list[tuple[trimesh.Trimesh, np.ndarray]
         else:  # pragma: no cover - the sampling box lies far from the bin
             raise RuntimeError("papers: could not keep a sheet off the bin")
         c = colors[i % len(colors)]
-        mesh = _grid(w, h, max(w, h), lambda x, y, c=c: np.tile(c, (len(x), 1)))
+        mesh = _grid(w, h, max(w, h), _uniform(c))
         mesh.metadata["name"] = f"paper {i + 1}"
         yaw = rng.uniform(-np.pi, np.pi)
         pose = np.eye(4)

@@ -140,6 +140,14 @@ def test_split_by_color_keeps_every_face() -> None:
     np.testing.assert_allclose(sum(p.area for p, _ in parts), mesh.area)
 
 
+def test_split_by_color_names_a_textured_mesh() -> None:
+    mesh = trimesh.creation.box()
+    mesh.visual = trimesh.visual.TextureVisuals(uv=np.zeros((len(mesh.vertices), 2)))
+    mesh.metadata["name"] = "crate"
+    with pytest.raises(TypeError, match="'crate' has TextureVisuals, not face colours"):
+        split_by_color(mesh)
+
+
 def test_unknown_object_and_shape_raise() -> None:
     with pytest.raises(ValueError, match="unknown object"):
         get_object("banana")

@@ -63,7 +63,7 @@ class Calibration:
                     arr = np.asarray(c["T_world_cam"], np.float64)
                     if arr.ndim != 3 or arr.shape[1:] != (4, 4):
                         raise DatasetError(f"calibration episodes.{ep}.{v}.T_world_cam: expected a list of 4x4")
-                    cal.per_frame.setdefault(int(ep), {})[v] = arr  # type: ignore[index]
+                    cal.per_frame.setdefault(int(ep), {})[v] = arr
         return cal
 
     def pose(self, view: View, episode: int, i: int) -> np.ndarray | None:

@@ -29,6 +29,7 @@ from typing import Any, Literal
 import numpy as np
 from tqdm import tqdm
 
+from obeyed_core.crossview import Crossview
 from obeyed_core.datasets.catalog import LeRobotDataset, McapDataset, open_dataset
 from obeyed_core.datasets.source import DATASET_OUTCOME, DatasetError, EpisodeSource
 from obeyed_core.pipeline import GrounderConfig, GrounderSpec
@@ -114,7 +115,7 @@ class GroundDatasetReport:
                 "grounding": self.grounding, **self.writer}
 
 
-def pick_crossview(ds: LeRobotDataset | McapDataset, wanted: CrossView) -> str:
+def pick_crossview(ds: LeRobotDataset | McapDataset, wanted: CrossView) -> Crossview:
     cal = ds.folder.calibration if isinstance(ds, LeRobotDataset) else None
     if isinstance(ds, McapDataset) and ds.mapping.calibration:
         from obeyed_core.datasets.calibration import Calibration

@@ -280,7 +280,7 @@ class LeRobotEpisode(EpisodeSource):
         super().__init__(folder.root, meta, ts - (ts[0] if len(ts) else 0.0), state, action, folder.names(m.state))
         self._ts = ts
         self._videos: dict[View, VideoFile] = {}
-        self._keys: dict[View, str] = {v: k for v, k in (("base", m.base), ("wrist", m.wrist)) if k is not None}
+        self._keys: dict[View, str] = {v: k for v, k in zip(VIEWS, (m.base, m.wrist), strict=True) if k is not None}
         try:
             for view, key in self._keys.items():
                 if key in info.videos:

@@ -77,6 +77,7 @@ class McapRecording(EpisodeSource):
             self.calibration = Calibration.load(self.mapping.calibration) if self.mapping.calibration else None
             self._times = {t: self._r.log_times(t) for t in self.topics}
             base = self.mapping.base or self.mapping.wrist
+            assert base is not None  # _validate has rejected a mapping without a camera
             self._timeline = self._times[base]
             joints = next((t for t, s in self.topics.items() if s == JOINT_STATE), None)
             state, names = self._joint_series(joints)
@@ -183,7 +184,9 @@ class McapRecording(EpisodeSource):
         if self.calibration is not None and view in self.calibration.K:
             return self.calibration.K[view]
         topic = self._calibration_topic(image_topic)
-        msg = self._nearest(topic, lt) if topic else None
+        if not topic:
+            return None
+        msg = self._nearest(topic, lt)
         if msg is None:
             return None
         k = _get(msg, "K") if self.topics[topic].startswith("foxglove.") else _get(msg, "k")
@@ -193,7 +196,7 @@ class McapRecording(EpisodeSource):
         topic = getattr(self.mapping, view)
         if topic is None or not len(self._timeline):
             return None
-        return tuple(self._image(topic, self._nearest(topic, int(self._timeline[0]))).shape[:2])  # type: ignore[return-value]
+        return tuple(self._image(topic, self._nearest(topic, int(self._timeline[0]))).shape[:2])
 
     def _frame(self, i: int, want: set[str]) -> EpisodeFrame:
         lt = int(self._timeline[i])

@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Collection, Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -109,7 +109,7 @@ class EpisodeSource(ABC):
     def close(self) -> None:  # noqa: B027 - sources that hold files override it; the rest hold nothing
         """Release what the source holds open."""
 
-    def __enter__(self) -> EpisodeSource:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

@@ -19,6 +19,16 @@ import numpy as np
 SEEK_AHEAD_S = 1.0
 
 
+def frame_seconds(frame: av.VideoFrame, name: str) -> float:
+    """A decoded frame's presentation time in seconds (0 for a frame without a timestamp)."""
+    if frame.pts is None:
+        return float(frame.time or 0.0)
+    if frame.time_base is None:
+        raise ValueError(f"{name}: a frame has a timestamp but no time base to turn it into seconds; "
+                         "re-encode the file (e.g. with ffmpeg) to give its stream one")
+    return float(frame.pts * frame.time_base)
+
+
 class VideoFile:
     def __init__(self, path: Path, fps: float) -> None:
         self.path = Path(path)
@@ -49,6 +59,9 @@ class VideoFile:
 
     def _seek(self, t: float) -> None:
         tb = self._stream.time_base
+        if tb is None:
+            raise ValueError(f"{self.path.name}: its video stream has no time base, so a time cannot be found "
+                             "in it; re-encode the file (e.g. with ffmpeg) to give it one")
         self._container.seek(max(0, int((t - self.tolerance) / tb)), stream=self._stream, backward=True,
                              any_frame=False)
         self._frames = self._container.decode(self._stream)
@@ -63,7 +76,7 @@ class VideoFile:
                 self._seek(t)
             assert self._frames is not None
             for frame in self._frames:
-                ft = float(frame.pts * frame.time_base) if frame.pts is not None else float(frame.time or 0.0)
+                ft = frame_seconds(frame, self.path.name)
                 if ft < t - self.tolerance:
                     continue
                 img = frame.to_ndarray(format="rgb24")

@@ -39,7 +39,7 @@ from obeyed_core.export.lerobot_stats import (
 )
 from obeyed_core.export.lerobot_video import VideoWriter, pick_encoder, video_info
 from obeyed_core.record import EpisodeReader
-from obeyed_core.types import View
+from obeyed_core.types import VIEWS, View
 
 V21_DATA = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 V21_VIDEO = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
@@ -68,7 +68,7 @@ def _prepare_tmp(out: Path) -> Path:
 def _plan_streams(ds: LeRobotDataset, views: str) -> dict[str, tuple[str, View | None]]:
     """Output video key -> (source: "grounded" | "raw", view or the input key's view)."""
     m, folder = ds.mapping, ds.folder
-    role: dict[str, View] = {k: v for v, k in (("base", m.base), ("wrist", m.wrist)) if k is not None}
+    role: dict[str, View] = {k: v for v, k in zip(VIEWS, (m.base, m.wrist), strict=True) if k is not None}
     streams: dict[str, tuple[str, View | None]] = {}
     for key in folder.cameras:
         if folder.features[key]["dtype"] != "video":

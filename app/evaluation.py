@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import viser
 
+from app.gui_values import set_value
 from obeyed_core.eval.report import list_reports, load_report
 
 NO_REPORT = "(no reports yet)"
@@ -37,7 +38,7 @@ def open_in_rollouts(rollouts: Any, path: Path, frame: int) -> None:
     if int(rollouts.slider.value) == frame:
         rollouts.show(frame)
     else:
-        rollouts.slider.value = frame  # the slider's callback draws the frame
+        set_value(rollouts.slider, frame)  # the slider's callback draws the frame
 
 
 def sections_markdown(sections: list[dict]) -> str:
@@ -111,7 +112,7 @@ class EvaluationTab:
         keep = self.report_dd.value
         self.report_dd.options = names or [NO_REPORT]
         if keep in names:
-            self.report_dd.value = keep
+            set_value(self.report_dd, keep)
         return names
 
     def show(self, folder: Path) -> dict | None:
@@ -126,7 +127,7 @@ class EvaluationTab:
         self.tables_md.content = sections_markdown(rep["sections"])
         labels = [failure_label(f) for f in rep["failures"]]
         self.failure_dd.options = labels or [NO_FAILURE]
-        self.failure_dd.value = self.failure_dd.options[0]
+        set_value(self.failure_dd, self.failure_dd.options[0])
         self.open_btn.disabled = not labels
         self._describe_failure()
         self._show_plots(rep["plots"])

@@ -12,10 +12,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import viser
 
+from app.gui_values import set_value
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_layer
 from app.scene3d import Scene3D, grounded_cloud
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
@@ -45,6 +47,7 @@ STATUS_PERIOD_S = 0.5  # status text refresh
 THUMB_EVERY = 4  # 3D updates between frustum thumbnails
 POLICY_CHOICES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
 SEGMENTER_CHOICES = ("sim", "tabletop", "yolo:PATH")
+NoticeColor = Literal["red", "green", "blue"]  # the notification colours the studio uses (viser names)
 
 
 def instruction_choices(objects: list[str]) -> list[str]:
@@ -126,7 +129,7 @@ class LiveView:
 
         @self.policy_dd.on_update
         def _(_e: viser.GuiEvent) -> None:
-            self.policy_text.value = self.policy_dd.value
+            set_value(self.policy_text, self.policy_dd.value)
 
         @apply.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -145,7 +148,7 @@ class LiveView:
 
         @self.protocol.on_update
         def _(_e: viser.GuiEvent) -> None:
-            self.k.value = DEFAULT_K[self.protocol.value]
+            set_value(self.k, DEFAULT_K[self.protocol.value])
 
         @load.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -161,7 +164,7 @@ class LiveView:
         @self.template.on_update
         def _(_e: viser.GuiEvent) -> None:
             if self.template.value != "(pick a template)":
-                self.instruction.value = self.template.value
+                set_value(self.instruction, self.template.value)
 
         @ground.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -180,7 +183,7 @@ class LiveView:
 
         @self.segmenter_dd.on_update
         def _(_e: viser.GuiEvent) -> None:
-            self.segmenter_text.value = self.segmenter_dd.value
+            set_value(self.segmenter_text, self.segmenter_dd.value)
 
         @use.on_click
         def _(e: viser.GuiEvent) -> None:
@@ -207,10 +210,11 @@ class LiveView:
             self.session.report(f"{type(e).__name__}: {e}")
             self._notify(client, "Command failed", f"{type(e).__name__}: {e}", color="red")
 
-    def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *, color: str = "red") -> None:
+    def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
+                color: NoticeColor = "red") -> None:
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
-            c.add_notification(title, body, auto_close_seconds=5.0, color=color)  # type: ignore[arg-type]
+            c.add_notification(title, body, auto_close_seconds=5.0, color=color)
 
     def _on_episode_end(self, path: object, outcome: Outcome) -> None:
         ok = "success" if outcome.success else "failure"
@@ -257,9 +261,9 @@ class LiveView:
             self.scene.set_objects(snap.object_names)
             self.scene.set_background(snap.background, snap.seed)
             if snap.status.instruction:
-                self.instruction.value = snap.status.instruction
+                set_value(self.instruction, snap.status.instruction)
             self.template.options = ["(pick a template)", *instruction_choices(snap.object_names)]
-            self.template.value = "(pick a template)"
+            set_value(self.template, "(pick a template)")
             self._force_3d = True
         now = time.monotonic()
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)

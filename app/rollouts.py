@@ -28,6 +28,7 @@ import viser.uplot as vuplot
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import RedirectResponse
 
+from app.gui_values import set_value
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, ViewLayers, render_layer
 from app.scene3d import Scene3D
 from app.views import CameraViews
@@ -209,8 +210,11 @@ class RolloutBrowser:
         def _(_e: viser.GuiEvent) -> None:
             self.refresh()
 
+        def _refilter(_e: viser.GuiEvent) -> None:
+            self.refresh()
+
         for f in (self.f_outcome, self.f_policy, self.f_scenario):
-            f.on_update(lambda _e: self.refresh())
+            f.on_update(_refilter)
 
         @back.on_click
         def _(_e: viser.GuiEvent) -> None:
@@ -223,8 +227,9 @@ class RolloutBrowser:
                     index = self._dataset_index(self.episode_dd.value)
                     if index is not None:
                         self.open(Path(self.dataset.name), source=self.dataset.episode(index))
-                        e = self.dataset.sidecar.episode(index)
-                        self.flag.value, self.note.value = e["flag"], e["note"]
+                        saved = self.dataset.sidecar.episode(index)
+                        set_value(self.flag, saved["flag"])
+                        set_value(self.note, saved["note"])
                     else:
                         self.open(self.episodes_dir / self._labels.get(self.episode_dd.value, self.episode_dd.value))
                 except Exception as ex:
@@ -287,7 +292,7 @@ class RolloutBrowser:
         keep = self.episode_dd.value
         self.episode_dd.options = [CHOOSE, *names] if names else [NO_EPISODE]
         if keep in names:
-            self.episode_dd.value = keep
+            set_value(self.episode_dd, keep)
         return names
 
     def _set_filter_options(self, rows: list[EpisodeSummary]) -> None:
@@ -297,7 +302,7 @@ class RolloutBrowser:
             if tuple(dd.options) != options:
                 keep = dd.value
                 dd.options = options
-                dd.value = keep if keep in options else ALL
+                set_value(dd, keep if keep in options else ALL)
 
     def label_of(self, name: str) -> str | None:
         """The picker entry of episode file `name` (None when filtered out or absent)."""
@@ -326,7 +331,7 @@ class RolloutBrowser:
                 self.open(path)
             assert self.current is not None
             n = len(self.current.reader)
-            self.slider.value = int(np.clip(frame, 0, max(0, n - 1)))
+            set_value(self.slider, int(np.clip(frame, 0, max(0, n - 1))))
             self.show(int(self.slider.value))
             return self.current
 
@@ -347,7 +352,7 @@ class RolloutBrowser:
             self.slider.max = max(1, n - 1)
             self.slider.disabled = n <= 1
             if int(self.slider.value) != 0:
-                self.slider.value = 0  # its callback draws frame 0
+                set_value(self.slider, 0)  # its callback draws frame 0
             else:
                 self.show(0)
             self.current.open_s = time.perf_counter() - t0
@@ -377,10 +382,12 @@ class RolloutBrowser:
         series: list[vuplot.Series] = [vuplot.Series(label="t (s)")]
         for i in range(len(cols)):
             is_grip = grip and i == len(cols) - 1
-            series.append(vuplot.Series(label=names[i] if i < len(names) else f"dim {i}",
-                                        stroke=GRIPPER_COLOR if is_grip else SERIES_COLORS[i % len(SERIES_COLORS)],
-                                        width=1.5, scale="grip" if is_grip else "y",
-                                        dash=[4, 3] if is_grip else None))
+            s = vuplot.Series(label=names[i] if i < len(names) else f"dim {i}",
+                              stroke=GRIPPER_COLOR if is_grip else SERIES_COLORS[i % len(SERIES_COLORS)],
+                              width=1.5, scale="grip" if is_grip else "y")
+            if is_grip:
+                s["dash"] = (4, 3)
+            series.append(s)
         series.append(vuplot.Series(label="frame", stroke=PLAYHEAD_COLOR, width=2, spanGaps=False,
                                     points={"show": False}))
         radian = np.concatenate(cols[:-1] if grip else cols)
@@ -433,7 +440,7 @@ class RolloutBrowser:
         if self.current is None:
             return
         n = len(self.current.reader)
-        self.slider.value = int(np.clip(int(self.slider.value) + delta, 0, max(0, n - 1)))
+        set_value(self.slider, int(np.clip(int(self.slider.value) + delta, 0, max(0, n - 1))))
 
     def playback_hz(self) -> float:
         """Frames per second to play at: the recording's control rate times the chosen speed."""
@@ -464,7 +471,7 @@ class RolloutBrowser:
                 self.show(target)  # the frame due now: frames that could not be drawn in time are skipped
                 self.play_log.append((time.monotonic(), target))
                 del self.play_log[:-1000]
-                self.slider.value = target
+                set_value(self.slider, target)
             if target >= n - 1:
                 self._playing.clear()
                 return

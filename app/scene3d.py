@@ -48,6 +48,12 @@ def pose7_to_matrix(p: list[float] | np.ndarray) -> np.ndarray:
     return T
 
 
+def rgb255(rgba: tuple[float, ...]) -> tuple[int, int, int]:
+    """0-255 RGB (truncated, alpha dropped) of a 0-1 colour, as viser's mesh colour takes it."""
+    r, g, b = (int(255 * c) for c in rgba[:3])
+    return r, g, b
+
+
 class RobotView(Protocol):
     def update(self, q6: np.ndarray, finger: float) -> None: ...
 
@@ -109,10 +115,13 @@ class UrdfMeshView:
             if vis.link not in self._frames:
                 self._frames[vis.link] = server.scene.add_frame(f"{root}/{vis.link}", show_axes=False)
             mesh = trimesh.load(vis.mesh_path, force="mesh", process=False)
+            if not isinstance(mesh, trimesh.Trimesh):  # force="mesh" merges a scene into one Trimesh
+                raise ValueError(f"{vis.mesh_path}: loads as {type(mesh).__name__}, not a triangle mesh; "
+                                 "point the URDF <mesh> at a mesh file")
             wxyz, pos = pose_to_wxyz_pos(vis.origin)
             server.scene.add_mesh_simple(
                 f"{root}/{vis.link}/{vis.mesh_path.stem}", np.asarray(mesh.vertices, np.float32),
-                np.asarray(mesh.faces, np.uint32), color=tuple(int(255 * c) for c in vis.rgba[:3]),
+                np.asarray(mesh.faces, np.uint32), color=rgb255(vis.rgba),
                 wxyz=wxyz, position=pos, cast_shadow=False)
 
     @property
@@ -235,8 +244,7 @@ class Scene3D:
             for i, (part, rgba) in enumerate(split_by_color(object_mesh(spec))):
                 self.server.scene.add_mesh_simple(
                     f"/objects/{slug}/part{i}", np.asarray(part.vertices, np.float32),
-                    np.asarray(part.faces, np.uint32), color=tuple(int(255 * c) for c in rgba[:3]),
-                    cast_shadow=False)
+                    np.asarray(part.faces, np.uint32), color=rgb255(rgba), cast_shadow=False)
             self._objects[name] = frame
 
     @property
@@ -254,8 +262,7 @@ class Scene3D:
             for j, (part, rgba) in enumerate(split_by_color(mesh)):
                 self.server.scene.add_mesh_simple(
                     f"/background/b{i}/part{j}", np.asarray(part.vertices, np.float32),
-                    np.asarray(part.faces, np.uint32), color=tuple(int(255 * c) for c in rgba[:3]),
-                    side="double", cast_shadow=False)
+                    np.asarray(part.faces, np.uint32), color=rgb255(rgba), side="double", cast_shadow=False)
             self._background.append(frame)
 
     def update_robot(self, q6: np.ndarray, finger: float) -> None:

@@ -24,7 +24,7 @@ from app.rollouts import RolloutBrowser, replay_router
 from app.scene3d import Scene3D
 from app.security import Access, access_for, announce, insecure_refusal, is_loopback
 from app.server import create_app
-from app.session import LiveSession, ScenarioChoice
+from app.session import DEFAULT_MAX_STEPS, LiveSession, ScenarioChoice
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.robot.urdf import write_robot_assets
 from obeyed_core.sim.world import SimWorld, WorldConfig, default_assets_dir
@@ -147,8 +147,8 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     # no VLM call (measured figures in the README, "Backends").
     grounder = PerceptionGrounder(segmenter="sim", vlm=vlm, depth="sim",
                                   config=GrounderConfig(crossview="geometric"))
-    kw = {} if max_steps is None else {"max_steps": max_steps}
-    session = LiveSession(world, grounder, episodes_dir=episodes_dir, policy=policy, **kw)
+    session = LiveSession(world, grounder, episodes_dir=episodes_dir, policy=policy,
+                          max_steps=DEFAULT_MAX_STEPS if max_steps is None else max_steps)
     session.start(scenario or DEFAULT_SCENARIO)
 
     server = viser.ViserServer(host=host, port=port, label="OBEYED Studio", verbose=False)

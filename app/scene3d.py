@@ -29,7 +29,7 @@ from obeyed_core.robot.gripper import FINGER_STROKE
 from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.sim import layout
 from obeyed_core.sim.objects import ALL_OBJECTS, background_meshes, object_mesh, split_by_color
-from obeyed_core.types import CameraFrame, GroundedObservation
+from obeyed_core.types import CameraFrame, GroundedObservation, View
 
 MAX_CLOUD_POINTS = 5_000  # per view: enough to read an object's shape; cheap to redraw in software WebGL
 
@@ -183,14 +183,14 @@ def frustum_fov(frame: CameraFrame) -> tuple[float, float]:
     return 2.0 * float(np.arctan2(frame.height / 2.0, fy)), frame.width / frame.height
 
 
-def grounded_cloud(frame: CameraFrame, g: GroundedObservation, view: str,
+def grounded_cloud(frame: CameraFrame, g: GroundedObservation, view: View,
                    max_points: int = MAX_CLOUD_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """World points and colours of the selected task objects' depth in one view (the policy's geometry).
 
     Back-projects the grounded depth (metric only; relative depth has no scale) through the frame's K and
     T_world_cam, coloured by the colorized depth the policy sees; evenly subsampled to `max_points`.
     """
-    gv = g.view(view)  # type: ignore[arg-type]
+    gv = g.view(view)
     depth = gv.depth if gv.depth is not None else frame.depth
     if depth is None or not gv.mask.any():
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)

@@ -268,7 +268,8 @@ def _iter_images(ds: LeRobotDataset, index: int, grounded: Path, streams: dict[s
                 out: dict[str, np.ndarray] = {}
                 for key, (kind, view) in streams.items():
                     if kind == "grounded":
-                        img = fr.view(view).grounded  # type: ignore[arg-type]
+                        assert view is not None  # _plan_streams gives every grounded stream its view
+                        img = fr.view(view).grounded
                         if img is None:
                             raise DatasetError(f"{grounded.name} frame {i} has no grounded {view} view")
                         out[key] = img

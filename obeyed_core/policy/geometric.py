@@ -24,7 +24,7 @@ from obeyed_core.geometry.colorize import TURBO_RGB
 from obeyed_core.policy.base import EpisodeContext, PolicyError, PolicyStatus
 from obeyed_core.policy.planner import CLEARANCE, ObjectSize, PickPlacePlanner
 from obeyed_core.robot.gripper import FINGER_STROKE, FINGER_TIP_BELOW_TCP, GRASP_DEPTH, PAD_HEIGHT
-from obeyed_core.types import CameraFrame, GroundedObservation, GroundedView, Observation
+from obeyed_core.types import VIEWS, CameraFrame, GroundedObservation, GroundedView, Observation, View
 
 #: Tallest object the policy plans to clear without seeing it (distractors are masked out of its view).
 UNSEEN_CLEARANCE_TOP = 0.26
@@ -265,8 +265,8 @@ class GroundedGeometricPolicy:
         self.reason = f"abstained: {why}"
         return np.concatenate([q6, [0.0]])
 
-    def _points(self, grounded: GroundedObservation, obs: Observation, view: str, name: str) -> np.ndarray:
-        return view_points(grounded.view(view), obs.frame(view), name, self.range_m)  # type: ignore[arg-type]
+    def _points(self, grounded: GroundedObservation, obs: Observation, view: View, name: str) -> np.ndarray:
+        return view_points(grounded.view(view), obs.frame(view), name, self.range_m)
 
     def _estimate(self, grounded: GroundedObservation, obs: Observation) -> TargetEstimate | None:
         target = grounded.names[0]
@@ -277,7 +277,7 @@ class GroundedGeometricPolicy:
 
     def _bin_xy(self, grounded: GroundedObservation, obs: Observation) -> tuple[float, float] | None:
         names = grounded.names[1:]
-        for view in ("base", "wrist"):
+        for view in VIEWS:
             pts = np.concatenate([self._points(grounded, obs, view, n) for n in names]) if names else np.zeros((0, 3))
             if len(pts) >= MIN_POINTS:
                 # The bin's rim is its highest ring: its centre is the middle of the rim's extent.

@@ -56,10 +56,12 @@ def test_unreachable_teleop_pose_leaves_the_arm_and_records_nothing(session: Liv
     far[:3, 3] = (2.5, 0.0, 0.3)
     res = session.teleop_pose_now(far)
     assert not res.ok and "unreachable" in res.message
+    # Read before ticking: the operator message expires after 10 s, which 5 ticks can take on a loaded machine.
+    assert "unreachable" in session.call(lambda: session.status.message)
     _ticks(session, 5)
     q1 = session.call(lambda: session.world.joint_positions.copy())
     np.testing.assert_allclose(q1, q0, atol=2e-3)
-    assert session.recorder is None and "unreachable" in session.status.message
+    assert session.recorder is None
 
 
 def test_teleop_moves_the_arm_and_becomes_one_episode(session: LiveSession) -> None:

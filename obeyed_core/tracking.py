@@ -117,62 +117,20 @@ class MaskTracker:
         return tid
 
     def update(self, proposals: Proposals) -> list[int]:
-        """Assign a track id to every proposal (index i -> id); fragments of one object share its id."""
+        """Assign a track id to every proposal (index i -> id); fragments of one object share its id.
+
+        The robot is matched first (all its proposals are one track), then objects by mask IoU, then by
+        jumps and fragments; whatever is left starts a new track. `_advance` then moves every track on.
+        """
         self.cycle += 1
         n = len(proposals)
         ids: list[int | None] = [None] * n
-        h, w = proposals.masks.shape[1:]
-        grid = _centre_grid(h, w, self.stride)
-        P = _flat(proposals.masks, self.stride) if n else np.zeros((0, grid.shape[0]), np.float32)
-        p_area = P.sum(axis=1)
-        p_cent = (P @ grid) / np.maximum(p_area, 1.0)[:, None]
-
+        P, p_area, p_cent = self._proposal_stats(proposals)
         robot_idx = [i for i in range(n) if proposals.classes[i] == "robot_arm"]
         obj_idx = [i for i in range(n) if proposals.classes[i] != "robot_arm"]
-        robot_now = proposals.robot_mask() if n else np.zeros((h, w), bool)
-
-        # The robot: one track for all arm proposals.
-        robot_tid = next((t.id for t in self.tracks.values() if t.cls == "robot_arm"), None)
-        if robot_idx:
-            if robot_tid is None:
-                robot_tid = self._new_track("robot_arm", "robot_arm", robot_now, p_cent[robot_idx[0]])
-            for i in robot_idx:
-                ids[i] = robot_tid
-
-        # Objects: Hungarian on IoU with each track's motion-predicted previous mask.
-        obj_tracks = [t for t in self.tracks.values() if t.cls != "robot_arm"]
-        matched_tracks: dict[int, list[int]] = {}
-        if obj_idx and obj_tracks:
-            s = self.stride
-            predicted = []
-            for t in obj_tracks:
-                small = t.mask[::s, ::s] if t.small is None else t.small
-                t.small = small
-                predicted.append(_shift(small, *np.round(t.velocity / s).astype(int)))
-            T = np.stack(predicted).reshape(len(obj_tracks), -1).astype(np.float32)
-            t_area = T.sum(axis=1)
-            inter = _intersections(P[obj_idx], T)
-            union = p_area[obj_idx][:, None] + t_area[None, :] - inter
-            iou = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
-            rows, cols = linear_sum_assignment(-iou)
-            for r, c in zip(rows, cols, strict=True):
-                if iou[r, c] >= self.iou_threshold:
-                    ids[obj_idx[r]] = obj_tracks[c].id
-                    matched_tracks.setdefault(obj_tracks[c].id, []).append(obj_idx[r])
-            # A leftover that can continue its own track is not a fragment of a neighbour (an object dropped
-            # onto the bin lands on pixels the bin had a cycle ago): the jump pass comes first.
-            self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
-            # Leftovers mostly inside a matched track's predicted mask are fragments of it.
-            col_of = {t.id: j for j, t in enumerate(obj_tracks)}
-            for r, i in enumerate(obj_idx):
-                if ids[i] is not None or p_area[i] == 0:
-                    continue
-                cands = [(inter[r, col_of[tid]] / p_area[i], tid) for tid in matched_tracks]
-                if cands:
-                    share, tid = max(cands)
-                    if share >= self.fragment_overlap:
-                        ids[i] = tid
-                        matched_tracks[tid].append(i)
+        robot_now = proposals.robot_mask() if n else np.zeros(proposals.masks.shape[1:], bool)
+        robot_tid = self._assign_robot(robot_idx, robot_now, p_cent, ids)
+        matched_tracks = self._match_objects(obj_idx, P, p_area, p_cent, ids)
         for i in obj_idx:
             if ids[i] is None:
                 tid = self._new_track(
@@ -187,6 +145,84 @@ class MaskTracker:
         out = [int(t) for t in ids if t is not None]
         assert len(out) == n, "every proposal gets a track id"
         return out
+
+    def _proposal_stats(self, proposals: Proposals) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(flattened subsampled masks, their areas, their centroids in pixels), computed once per cycle:
+        every matching pass below reads them."""
+        h, w = proposals.masks.shape[1:]
+        grid = _centre_grid(h, w, self.stride)
+        n = len(proposals)
+        P = _flat(proposals.masks, self.stride) if n else np.zeros((0, grid.shape[0]), np.float32)
+        p_area = P.sum(axis=1)
+        p_cent = (P @ grid) / np.maximum(p_area, 1.0)[:, None]
+        return P, p_area, p_cent
+
+    def _assign_robot(
+        self, robot_idx: list[int], robot_now: np.ndarray, p_cent: np.ndarray, ids: list[int | None]
+    ) -> int | None:
+        """The robot: one track for all arm proposals (there is one robot, and its mask changes too fast for
+        IoU to follow). Returns that track's id, born here if the arm is seen for the first time."""
+        robot_tid = next((t.id for t in self.tracks.values() if t.cls == "robot_arm"), None)
+        if robot_idx:
+            if robot_tid is None:
+                robot_tid = self._new_track("robot_arm", "robot_arm", robot_now, p_cent[robot_idx[0]])
+            for i in robot_idx:
+                ids[i] = robot_tid
+        return robot_tid
+
+    def _predicted_masks(self, obj_tracks: list[Track]) -> np.ndarray:
+        """Each track's previous mask (subsampled, cached on the track) shifted by its velocity, flattened:
+        the constant-velocity prediction that lets a moving object keep its IoU."""
+        s = self.stride
+        predicted = []
+        for t in obj_tracks:
+            small = t.mask[::s, ::s] if t.small is None else t.small
+            t.small = small
+            predicted.append(_shift(small, *np.round(t.velocity / s).astype(int)))
+        return np.stack(predicted).reshape(len(obj_tracks), -1).astype(np.float32)
+
+    def _match_objects(
+        self, obj_idx: list[int], P: np.ndarray, p_area: np.ndarray, p_cent: np.ndarray,
+        ids: list[int | None],
+    ) -> dict[int, list[int]]:
+        """Objects: Hungarian on IoU with each track's motion-predicted previous mask, then the jump and
+        fragment passes for the leftovers. Fills `ids`; returns track id -> the proposals it took."""
+        obj_tracks = [t for t in self.tracks.values() if t.cls != "robot_arm"]
+        matched_tracks: dict[int, list[int]] = {}
+        if not (obj_idx and obj_tracks):
+            return matched_tracks
+        T = self._predicted_masks(obj_tracks)
+        t_area = T.sum(axis=1)
+        inter = _intersections(P[obj_idx], T)
+        union = p_area[obj_idx][:, None] + t_area[None, :] - inter
+        iou = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
+        rows, cols = linear_sum_assignment(-iou)
+        for r, c in zip(rows, cols, strict=True):
+            if iou[r, c] >= self.iou_threshold:
+                ids[obj_idx[r]] = obj_tracks[c].id
+                matched_tracks.setdefault(obj_tracks[c].id, []).append(obj_idx[r])
+        # A leftover that can continue its own track is not a fragment of a neighbour (an object dropped
+        # onto the bin lands on pixels the bin had a cycle ago): the jump pass comes first.
+        self._match_jumps(obj_idx, obj_tracks, ids, matched_tracks, p_area, p_cent, t_area)
+        self._match_fragments(obj_idx, obj_tracks, ids, matched_tracks, p_area, inter)
+        return matched_tracks
+
+    def _match_fragments(
+        self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
+        matched: dict[int, list[int]], p_area: np.ndarray, inter: np.ndarray,
+    ) -> None:
+        """Leftovers mostly inside a matched track's predicted mask are fragments of it (the arm cutting an
+        object in two): they take that track's id, the one holding the largest share of their pixels."""
+        col_of = {t.id: j for j, t in enumerate(obj_tracks)}
+        for r, i in enumerate(obj_idx):
+            if ids[i] is not None or p_area[i] == 0:
+                continue
+            cands = [(inter[r, col_of[tid]] / p_area[i], tid) for tid in matched]
+            if cands:
+                share, tid = max(cands)
+                if share >= self.fragment_overlap:
+                    ids[i] = tid
+                    matched[tid].append(i)
 
     def separate(self, track_ids: Sequence[int], proposals: Proposals, groups: Sequence[Sequence[int]]) -> list[int]:
         """Proposals the grounder gave to different names cannot be one object: the track ids, corrected.

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import http
 import http.client
+import http.server
 import socket
 import threading
 import time
@@ -531,3 +532,28 @@ def test_openpi_policy_drives_a_sim_episode_behind_the_grounder(sim_world: Any) 
     assert first["prompt"] == sample_scenario("distractors", k=1, seed=0).instruction
     assert first["base_rgb"].any()  # the grounded view: target, bin and arm in masked depth
     assert runner.grounded is not None and not runner.grounded.rejected
+
+
+def test_an_http_refusal_is_reported_at_once_not_retried_until_the_deadline() -> None:
+    class Refuse(http.server.BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"  # websockets reads nothing older
+
+        def do_GET(self) -> None:
+            self.send_response(403)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Refuse)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        policy = OpenpiPolicy(host="127.0.0.1", port=httpd.server_address[1], connect_timeout=8.0)
+        t0 = time.monotonic()
+        with pytest.raises(PolicyConnectionError, match="HTTP 403 \\(check the api key\\)"):
+            policy.reset(EpisodeContext("x"))
+        assert time.monotonic() - t0 < 4.0  # raised at the refusal, long before connect_timeout
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

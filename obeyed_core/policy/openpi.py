@@ -222,6 +222,9 @@ class OpenpiPolicy(Policy):
         self.close()
 
     def _wait_for_server(self) -> tuple[websockets.sync.client.ClientConnection, dict[str, Any]]:
+        """Connect and read the metadata frame, retrying a server that refuses or closes while it starts up
+        until `connect_timeout`; an answer that will not change on retry (HTTP refusal, bad address, no or
+        bad metadata) raises at once."""
         headers = {"Authorization": f"Api-Key {self._api_key}"} if self._api_key else None
         start = time.monotonic()
         deadline = start + self.connect_timeout
@@ -239,25 +242,7 @@ class OpenpiPolicy(Policy):
                 logger.info("Waiting for openpi server at %s ...", self.uri)
                 next_log += 5.0
             try:
-                ws = websockets.sync.client.connect(
-                    self.uri,
-                    compression=None,  # as openpi: images do not compress, and deflate costs latency
-                    max_size=None,  # requests carry two 224x224 images; replies may be large chunks
-                    additional_headers=headers,
-                    open_timeout=remaining,
-                    # No keepalive pings: openpi's server blocks its event loop during inference and could
-                    # not answer them; `response_timeout` bounds every wait instead.
-                    ping_interval=None,
-                    close_timeout=CLOSE_TIMEOUT_S,
-                )
-            except websockets.exceptions.InvalidStatus as e:
-                status = e.response.status_code
-                hint = " (check the api key)" if status in (401, 403) else " (is this an openpi policy server?)"
-                raise PolicyConnectionError(
-                    f"openpi server at {self.uri} refused the websocket handshake with HTTP {status}{hint}"
-                ) from e
-            except websockets.exceptions.InvalidURI as e:
-                raise ValueError(f"invalid openpi server address {self.uri!r}: {e}") from e
+                ws = self._open(headers, remaining)
             except (OSError, websockets.exceptions.InvalidHandshake, websockets.exceptions.ConnectionClosed) as e:
                 last_error = e  # refused / unreachable / still starting: retry until the deadline
                 time.sleep(min(RETRY_INTERVAL_S, max(0.0, deadline - time.monotonic())))
@@ -274,19 +259,50 @@ class OpenpiPolicy(Policy):
                 last_error = e  # closed before the metadata: treat like a server that is not ready yet
                 time.sleep(min(RETRY_INTERVAL_S, max(0.0, deadline - time.monotonic())))
                 continue
-            if isinstance(first, str):
-                ws.close()
-                raise PolicyServerError(first, uri=self.uri)
-            try:
-                metadata = msgpack_numpy.unpackb(first)
-            except Exception as e:
-                ws.close()
-                raise PolicyProtocolError(f"{self.uri}: metadata frame is not msgpack ({e})") from e
-            if not isinstance(metadata, dict):
-                ws.close()
-                raise PolicyProtocolError(f"{self.uri}: metadata must be a map, got {type(metadata).__name__}")
-            logger.info("Connected to openpi server at %s (metadata keys: %s)", self.uri, sorted(map(str, metadata)))
-            return ws, metadata
+            return ws, self._parse_metadata(ws, first)
+
+    def _open(
+        self, headers: dict[str, str] | None, remaining: float
+    ) -> websockets.sync.client.ClientConnection:
+        """One websocket handshake with openpi's settings. A refusal by HTTP status or a bad address raises
+        a clear error (retrying would not help); the errors of a server not up yet propagate for a retry."""
+        try:
+            return websockets.sync.client.connect(
+                self.uri,
+                compression=None,  # as openpi: images do not compress, and deflate costs latency
+                max_size=None,  # requests carry two 224x224 images; replies may be large chunks
+                additional_headers=headers,
+                open_timeout=remaining,
+                # No keepalive pings: openpi's server blocks its event loop during inference and could
+                # not answer them; `response_timeout` bounds every wait instead.
+                ping_interval=None,
+                close_timeout=CLOSE_TIMEOUT_S,
+            )
+        except websockets.exceptions.InvalidStatus as e:
+            status = e.response.status_code
+            hint = " (check the api key)" if status in (401, 403) else " (is this an openpi policy server?)"
+            raise PolicyConnectionError(
+                f"openpi server at {self.uri} refused the websocket handshake with HTTP {status}{hint}"
+            ) from e
+        except websockets.exceptions.InvalidURI as e:
+            raise ValueError(f"invalid openpi server address {self.uri!r}: {e}") from e
+
+    def _parse_metadata(self, ws: websockets.sync.client.ClientConnection, first: str | bytes) -> dict[str, Any]:
+        """The server's first frame as its metadata map; a text frame is its traceback. On a bad frame the
+        connection is closed before the error is raised, so no socket is left open."""
+        if isinstance(first, str):
+            ws.close()
+            raise PolicyServerError(first, uri=self.uri)
+        try:
+            metadata = msgpack_numpy.unpackb(first)
+        except Exception as e:
+            ws.close()
+            raise PolicyProtocolError(f"{self.uri}: metadata frame is not msgpack ({e})") from e
+        if not isinstance(metadata, dict):
+            ws.close()
+            raise PolicyProtocolError(f"{self.uri}: metadata must be a map, got {type(metadata).__name__}")
+        logger.info("Connected to openpi server at %s (metadata keys: %s)", self.uri, sorted(map(str, metadata)))
+        return metadata
 
     # ------------------------------------------------------------------ inference
 

@@ -182,11 +182,30 @@ class McapIndex:
         a chunk whose indexes are missing (killed between the two writes) is, and the first chunks, for
         the Channel records that map channel ids to topics.
         """
-        pos = len(MAGIC)
-        f = self._f
         entries: list[tuple[int, int, _Loc]] = []  # (channel id, log time, where)
         indexed: set[int] = set()  # chunks whose message-index group is complete (another record follows)
         from_index: list[tuple[int, np.ndarray, int]] = []  # (channel id, [log time, offset] pairs, chunk)
+        pos = self._walk_records(entries, indexed, from_index)
+        if pos <= len(MAGIC):
+            raise CorruptMcap(f"{self.path}: no readable MCAP records")
+        entries = self._chunk_entries(entries, indexed, from_index)
+        for k in sorted(indexed):
+            if all(cid in self.channels for cid, _, _ in entries):
+                break
+            if k < len(self._chunks):
+                self._scan_chunk(k, self._read_chunk(k), messages=False)
+        for cid, log_time, loc in entries:
+            self._add_message(cid, log_time, loc)
+
+    def _walk_records(
+        self, entries: list[tuple[int, int, _Loc]], indexed: set[int],
+        from_index: list[tuple[int, np.ndarray, int]],
+    ) -> int:
+        """Read records from the magic on until the footer, the end, or the first record that is cut off or
+        does not decode (noted in `problems`); returns the byte where the readable part ends. A chunk counts
+        as indexed once any record other than a Message Index follows it."""
+        pos = len(MAGIC)
+        f = self._f
         while True:
             f.seek(pos)
             head = f.read(9)
@@ -204,32 +223,48 @@ class McapIndex:
             if op == Opcode.FOOTER:
                 break
             try:
-                if op == Opcode.CHUNK:
-                    self._chunks.append(_ChunkRef(pos))
-                elif op == Opcode.MESSAGE_INDEX and self._chunks:
-                    k = len(self._chunks) - 1
-                    buf = f.read(length)
-                    cid, nbytes = struct.unpack_from("<HI", buf, 0)
-                    pairs = np.frombuffer(buf, "<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
-                    from_index.append((cid, pairs, k))
-                elif op == Opcode.METADATA:
-                    md = Metadata.read(ReadDataStream(f))
-                    self.metadata[md.name] = dict(md.metadata)
-                elif op == Opcode.SCHEMA:
-                    sch = Schema.read(ReadDataStream(f))
-                    self.schemas[sch.id] = sch
-                elif op == Opcode.CHANNEL:
-                    c = Channel.read(ReadDataStream(f))
-                    self.channels[c.id] = c
-                elif op == Opcode.MESSAGE:
-                    cid, _, log_time, _ = struct.unpack("<HIQQ", f.read(22))
-                    entries.append((cid, log_time, _Loc(-1, pos)))
+                self._read_record(op, pos, length, entries, from_index)
             except (McapError, ValueError, struct.error, UnicodeDecodeError) as e:
                 self.problems.append(f"record (opcode {op:#04x}) at byte {pos} does not decode: {e}")
                 break
             pos = end
-        if pos <= len(MAGIC):
-            raise CorruptMcap(f"{self.path}: no readable MCAP records")
+        return pos
+
+    def _read_record(
+        self, op: int, pos: int, length: int, entries: list[tuple[int, int, _Loc]],
+        from_index: list[tuple[int, np.ndarray, int]],
+    ) -> None:
+        """One top-level record, its header already read: a chunk is only located (not decompressed), a
+        Message Index kept for its chunk, metadata, schemas and channels registered, a loose message listed."""
+        f = self._f
+        if op == Opcode.CHUNK:
+            self._chunks.append(_ChunkRef(pos))
+        elif op == Opcode.MESSAGE_INDEX and self._chunks:
+            k = len(self._chunks) - 1
+            buf = f.read(length)
+            cid, nbytes = struct.unpack_from("<HI", buf, 0)
+            pairs = np.frombuffer(buf, "<u8", count=nbytes // 8, offset=6).reshape(-1, 2)
+            from_index.append((cid, pairs, k))
+        elif op == Opcode.METADATA:
+            md = Metadata.read(ReadDataStream(f))
+            self.metadata[md.name] = dict(md.metadata)
+        elif op == Opcode.SCHEMA:
+            sch = Schema.read(ReadDataStream(f))
+            self.schemas[sch.id] = sch
+        elif op == Opcode.CHANNEL:
+            c = Channel.read(ReadDataStream(f))
+            self.channels[c.id] = c
+        elif op == Opcode.MESSAGE:
+            cid, _, log_time, _ = struct.unpack("<HIQQ", f.read(22))
+            entries.append((cid, log_time, _Loc(-1, pos)))
+
+    def _chunk_entries(
+        self, entries: list[tuple[int, int, _Loc]], indexed: set[int],
+        from_index: list[tuple[int, np.ndarray, int]],
+    ) -> list[tuple[int, int, _Loc]]:
+        """`entries` plus the messages of every chunk: from its Message Index where that is complete, else by
+        decompressing it. A chunk that does not decode ends the readable file there: it and every later chunk
+        (and their messages) are dropped."""
         for cid, pairs, k in from_index:
             if k in indexed:  # the last group may have been cut short: that chunk is scanned instead
                 entries += [(cid, lt, _Loc(k, off)) for lt, off in pairs.tolist()]
@@ -242,13 +277,7 @@ class McapIndex:
                     entries = [e_ for e_ in entries if e_[2].chunk < k]
                     del self._chunks[k:]
                     break
-        for k in sorted(indexed):
-            if all(cid in self.channels for cid, _, _ in entries):
-                break
-            if k < len(self._chunks):
-                self._scan_chunk(k, self._read_chunk(k), messages=False)
-        for cid, log_time, loc in entries:
-            self._add_message(cid, log_time, loc)
+        return entries
 
     def _scan_chunk(self, k: int, data: bytes, *, messages: bool = True) -> list[tuple[int, int, _Loc]]:
         """Register the chunk's schemas and channels; return its messages as (channel, log time, where)."""

@@ -225,38 +225,12 @@ def solve_ik(
         raise ValueError(f"target must be a 4x4 pose, got shape {target.shape}")
     limits = JOINT_LIMITS if joint_limits is None else np.asarray(joint_limits, dtype=float)
     w = JOINT_WEIGHTS if weights is None else np.asarray(weights, dtype=float)
-
-    def fail(reason: str) -> IkResult:
-        if np.all(np.isfinite(target)):
-            pe, re = _errors(q0, target)
-        else:
-            pe = re = math.inf
-        return IkResult(False, q0.copy(), pe, re, reason)
-
-    if not np.all(np.isfinite(target)) or not np.all(np.isfinite(q0)):
-        return fail("target pose or q_init is not finite")
-    Rt = target[:3, :3]
-    if np.abs(Rt.T @ Rt - np.eye(3)).max() > 1e-4 or np.linalg.det(Rt) < 0:
-        return fail("target rotation is not a proper rotation matrix")
-
-    T06 = target @ T_TCP_FLANGE
-    wrist = T06[:3, 3] - _D6 * T06[:3, 2]
-    dist = float(np.linalg.norm(wrist - np.array([0.0, 0.0, _D1])))
-    if dist > WRIST_REACH + 1e-9:
-        return fail(f"target out of reach: wrist centre {dist:.2f} m from shoulder, max {WRIST_REACH:.2f} m")
-
-    found = _analytic(T06, float(q0[5]))
-    if not found.solutions:
-        return fail(found.reasons[0] if found.reasons else "no analytic solution")
-    candidates = []
-    for s in found.solutions:
-        qw = _wrap_near(s, q0, limits)
-        if qw is not None:
-            candidates.append(qw)
-    if not candidates:
-        return fail(f"no solution within joint limits ({len(found.solutions)} analytic solutions, all outside)")
-    candidates.sort(key=lambda c: float(np.sum(w * np.abs(c - q0))))
-
+    problem = _malformed(target, q0)
+    if problem:
+        return _failed(q0, target, problem)
+    candidates, problem = _candidates(target, q0, limits, w)
+    if problem:
+        return _failed(q0, target, problem)
     best: tuple[float, np.ndarray, float, float] | None = None
     for c in candidates:
         pe, re = _errors(c, target)
@@ -269,5 +243,47 @@ def solve_ik(
         if best is None or score < best[0]:
             best = (score, c, pe, re)
     assert best is not None
-    return fail(f"closest solution misses the tolerance: position error {best[2]:.4f} m, "
-                f"rotation error {best[3]:.4f} rad")
+    return _failed(q0, target, f"closest solution misses the tolerance: position error {best[2]:.4f} m, "
+                               f"rotation error {best[3]:.4f} rad")
+
+
+def _failed(q0: np.ndarray, target: np.ndarray, reason: str) -> IkResult:
+    """A failed solve keeps q_init (the robot must not move) and reports its residual to the target."""
+    if np.all(np.isfinite(target)):
+        pe, re = _errors(q0, target)
+    else:
+        pe = re = math.inf
+    return IkResult(False, q0.copy(), pe, re, reason)
+
+
+def _malformed(target: np.ndarray, q0: np.ndarray) -> str:
+    """Why the inputs cannot be solved for at all (not finite, or not a rotation), or "" when they can."""
+    if not np.all(np.isfinite(target)) or not np.all(np.isfinite(q0)):
+        return "target pose or q_init is not finite"
+    Rt = target[:3, :3]
+    if np.abs(Rt.T @ Rt - np.eye(3)).max() > 1e-4 or np.linalg.det(Rt) < 0:
+        return "target rotation is not a proper rotation matrix"
+    return ""
+
+
+def _candidates(target: np.ndarray, q0: np.ndarray, limits: np.ndarray,
+                w: np.ndarray) -> tuple[list[np.ndarray], str]:
+    """The analytic solutions within the limits, each turned to the 2 pi nearest q0, nearest first (weighted
+    joint distance), or ([], why none) when the wrist centre is out of reach or no branch is in the limits."""
+    T06 = target @ T_TCP_FLANGE
+    wrist = T06[:3, 3] - _D6 * T06[:3, 2]
+    dist = float(np.linalg.norm(wrist - np.array([0.0, 0.0, _D1])))
+    if dist > WRIST_REACH + 1e-9:
+        return [], f"target out of reach: wrist centre {dist:.2f} m from shoulder, max {WRIST_REACH:.2f} m"
+    found = _analytic(T06, float(q0[5]))
+    if not found.solutions:
+        return [], found.reasons[0] if found.reasons else "no analytic solution"
+    candidates = []
+    for s in found.solutions:
+        qw = _wrap_near(s, q0, limits)
+        if qw is not None:
+            candidates.append(qw)
+    if not candidates:
+        return [], f"no solution within joint limits ({len(found.solutions)} analytic solutions, all outside)"
+    candidates.sort(key=lambda c: float(np.sum(w * np.abs(c - q0))))
+    return candidates, ""

@@ -248,27 +248,43 @@ def train_seg(
         **dict(PAPER_AUGMENTATION if augment is None else augment), **dict(extra or {}),
     }  # fmt: skip
     source = str(last) if last is not None else (model or preset.model)
+    yolo, results, wall = _fit(ul, source, args, device, resume=last is not None, callbacks=callbacks)
+    return _train_result(yolo, results, save_dir, args, data, source=source, resumed=last is not None,
+                         wall_s=wall)
+
+
+def _fit(ul: Any, source: str, args: dict[str, Any], device: str, *, resume: bool,
+         callbacks: Mapping[str, Callable[[Any], None]] | None) -> tuple[Any, Any, float]:
+    """Build the YOLO model from `source` and train it: (model, ultralytics' results, wall seconds). A resumed
+    run is given only what may differ on this machine (data path, device, loader workers): the rest is the
+    checkpoint's."""
     yolo = ul.YOLO(source, task="segment")
     for event, fn in (callbacks or {}).items():
         yolo.add_callback(event, fn)
     started = time.monotonic()
     with progress_on_stderr():
-        if last is not None:
+        if resume:
             results = yolo.train(resume=True, data=args["data"], device=device, workers=args["workers"])
         else:
             results = yolo.train(**args)
-    wall = time.monotonic() - started
+    return yolo, results, time.monotonic() - started
+
+
+def _train_result(yolo: Any, results: Any, save_dir: Path, args: dict[str, Any], data: dict[str, Any], *,
+                  source: str, resumed: bool, wall_s: float) -> TrainResult:
+    """The run's weights, metrics and settings, with a model card beside best.pt when there is one. The
+    trainer's own save folder and arguments win over ours: on resume the checkpoint's settings rule."""
     trainer = getattr(yolo, "trainer", None)
     save_dir = Path(getattr(trainer, "save_dir", save_dir))
     best, last_pt = save_dir / "weights" / "best.pt", save_dir / "weights" / "last.pt"
     metrics = _float_metrics(getattr(results, "results_dict", None) or {})
     targs = getattr(trainer, "args", None)
-    if targs is not None:  # on resume the checkpoint's settings rule
+    if targs is not None:
         args.update({k: getattr(targs, k) for k in MODEL_CARD_KEYS if hasattr(targs, k)})
     res = TrainResult(save_dir, best if best.is_file() else None, last_pt if last_pt.is_file() else None,
                       metrics, args)
     if res.best is not None:
-        res.card = write_model_card(res, data, source=source, resumed=last is not None, wall_s=wall)
+        res.card = write_model_card(res, data, source=source, resumed=resumed, wall_s=wall_s)
     return res
 
 

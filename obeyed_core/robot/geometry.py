@@ -152,7 +152,12 @@ def _box(center: Iterable[float], size: tuple[float, float, float], material: Ma
 def _link_geometry() -> dict[str, list[Primitive]]:
     """Realistic UR10e proportions: base r 0.095, shoulder/elbow housings r 0.075, upper arm r 0.06 tube,
     forearm r 0.045 tube, wrist drums r 0.045 (each link in its own URDF frame, see the module docstring)."""
-    d1, _, _, d4, d5, d6 = DH_D
+    return {**_arm_geometry(), **_wrist_geometry(), **_gripper_geometry()}
+
+
+def _arm_geometry() -> dict[str, list[Primitive]]:
+    """Base, shoulder, upper arm and forearm: the housings at each joint and the tubes between them."""
+    d1 = DH_D[0]
     a2, a3 = DH_A[1], DH_A[2]
     so, eo = SHOULDER_OFFSET, ELBOW_OFFSET
     base_top = 0.086
@@ -181,6 +186,14 @@ def _link_geometry() -> dict[str, list[Primitive]]:
         _cyl((0, 0, eo), (a3, 0, eo), 0.045, "ur_grey"),
         _cyl((0, 0, eo - 0.056), (0, 0, eo - 0.05), 0.054, "ur_blue", collide=False),
     ]
+    return g
+
+
+def _wrist_geometry() -> dict[str, list[Primitive]]:
+    """The three wrist drums, each ending in a blue cap as on the real arm."""
+    eo = ELBOW_OFFSET
+    d4, d5, d6 = DH_D[3], DH_D[4], DH_D[5]
+    g: dict[str, list[Primitive]] = {}
     # Origin on the wrist 1 axis where the wrist 2 axis (-y) crosses it, d4 from the DH plane.
     w1_end = eo - d4 - 0.05
     g["wrist_1_link"] = [
@@ -198,6 +211,13 @@ def _link_geometry() -> dict[str, list[Primitive]]:
         _cyl((0, 0, -d6 - 0.051), (0, 0, -d6 - 0.045), 0.04, "ur_blue", collide=False),
         _cyl((0, 0, -0.008), (0, 0, 0), 0.0315, "metal", collide=False),
     ]
+    return g
+
+
+def _gripper_geometry() -> dict[str, list[Primitive]]:
+    """The gripper in the flange frame (coupling, body, palm, the wrist camera), its two fingers, and the
+    TCP and camera frames, which carry no geometry."""
+    g: dict[str, list[Primitive]] = {}
     # Gripper base in the flange frame: coupling, body, palm housing the finger rails, the wrist camera.
     cam = T_FLANGE_WRISTCAM
     cam_body_center = cam[:3, 3] - 0.0125 * cam[:3, 2]  # a D435-like 90 x 25 x 25 mm body behind the lens

@@ -35,7 +35,7 @@ from obeyed_core.pipeline import GrounderSpec, PerceptionGrounder
 from obeyed_core.record import EpisodeReader, EpisodeRecorder, list_episodes
 from obeyed_core.record.catalog import summarize_episode
 from obeyed_core.record.writer import part_path
-from obeyed_core.types import VIEWS, SegInfo, View
+from obeyed_core.types import VIEWS, GroundedObservation, SegInfo, View
 
 RAY_EXTRA_HINT = "install the `ray` extra: pip install 'obeyed-studio[ray]'"
 #: What a grounded output's meta carries, so a later run can tell its own finished outputs apart.
@@ -111,30 +111,8 @@ def ground_episode(
         with EpisodeReader(source) as ep:
             if ep.status != "ok" or ep.outcome is None:
                 raise ValueError(f"{source} is not a finished recording (recover it first)")
-            instruction = str(ep.meta.get("instruction") or "")
-            meta = {k: v for k, v in ep.meta.items() if k not in ("format", "start_time_ns")}
-            meta[SOURCE_KEY] = source.name
-            meta["grounding"] = {**spec.describe(), "vlm_label": g.vlm_label}
-            go = None
-            session = None
-            with EpisodeRecorder(output, meta) as rec:
-                final_ids = _final_seg_ids(ep)
-                for i in range(len(ep)):
-                    fr = ep.frame(i, include=COPY_LAYERS)
-                    for view in VIEWS:
-                        rv = fr.view(view)
-                        if rv.seg is not None and rv.seg_ids is None:
-                            rv.seg_ids = final_ids.get(view)
-                    obs = fr.observation()
-                    if session is None:
-                        instruction = fr.instruction or instruction
-                        if not instruction:
-                            raise ValueError(f"{source.name}: no instruction to ground")
-                        session = g.begin(instruction)
-                    go = session.step(obs)
-                    rec.add_step(fr.stamp, obs, go, fr.action, T_world_tcp=fr.transforms.get("tcp"))
-                    if on_frame is not None:
-                        on_frame(1)
+            with EpisodeRecorder(output, _grounded_meta(ep, source, spec, g)) as rec:
+                go = _ground_frames(ep, g, rec, source, on_frame)
                 seconds = time.perf_counter() - t0
                 calls, rejected, reason = (go.vlm_calls, bool(go.rejected), go.reason) if go else (0, False, "")
                 summary = {"frames": len(ep), "seconds": round(seconds, 3), "vlm_label": g.vlm_label,
@@ -149,6 +127,45 @@ def ground_episode(
     finally:
         if own:
             g.close()
+
+
+def _grounded_meta(ep: EpisodeReader, source: Path, spec: GrounderSpec, g: PerceptionGrounder) -> dict[str, Any]:
+    """The source's episode metadata for the grounded copy: its own recording keys dropped, the source file
+    and the grounder's settings added, so the copy says where it came from and how it was grounded."""
+    meta = {k: v for k, v in ep.meta.items() if k not in ("format", "start_time_ns")}
+    meta[SOURCE_KEY] = source.name
+    meta["grounding"] = {**spec.describe(), "vlm_label": g.vlm_label}
+    return meta
+
+
+def _ground_frames(
+    ep: EpisodeReader, g: PerceptionGrounder, rec: EpisodeRecorder, source: Path,
+    on_frame: Callable[[int], None] | None,
+) -> GroundedObservation | None:
+    """Step one grounding session through every frame of `ep` and record each step; returns the last
+    grounded observation (None for an episode without frames). The session starts on the first frame, with
+    its instruction or else the episode's."""
+    instruction = str(ep.meta.get("instruction") or "")
+    go = None
+    session = None
+    final_ids = _final_seg_ids(ep)
+    for i in range(len(ep)):
+        fr = ep.frame(i, include=COPY_LAYERS)
+        for view in VIEWS:
+            rv = fr.view(view)
+            if rv.seg is not None and rv.seg_ids is None:
+                rv.seg_ids = final_ids.get(view)
+        obs = fr.observation()
+        if session is None:
+            instruction = fr.instruction or instruction
+            if not instruction:
+                raise ValueError(f"{source.name}: no instruction to ground")
+            session = g.begin(instruction)
+        go = session.step(obs)
+        rec.add_step(fr.stamp, obs, go, fr.action, T_world_tcp=fr.transforms.get("tcp"))
+        if on_frame is not None:
+            on_frame(1)
+    return go
 
 
 def _final_seg_ids(ep: EpisodeReader) -> dict[View, dict[int, SegInfo]]:
@@ -352,6 +369,26 @@ def ground_episodes(
     """
     t0 = time.perf_counter()
     src, out = Path(episodes_dir), Path(out_dir)
+    _check_arguments(src, out, workers, ray_address)
+    spec = spec or GrounderSpec()
+    jobs, skipped, ignored = _plan(src, out)
+    backend, n_workers = _choose_backend(len(jobs), workers, ray_address)
+    with tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="ground episodes",
+              disable=not progress) as bar:
+        results, failed = _run_jobs(jobs, spec, backend, n_workers, workers, ray_address, bar)
+    seconds = time.perf_counter() - t0
+    frames = sum(r.frames for r in results)
+    report = BatchReport(episodes=len(results), frames=frames, seconds=seconds,
+                         frames_per_s=frames / seconds if seconds > 0 else 0.0, skipped=skipped,
+                         results=results, failed=failed, ignored=ignored, backend=backend, workers=n_workers)
+    if progress:
+        print(report.text(), file=sys.stderr)
+    return report
+
+
+def _check_arguments(src: Path, out: Path, workers: int | None, ray_address: str | None) -> None:
+    """Refuse a bad batch before any episode is read (creating `out` if it is missing): a missing input
+    folder, an output folder that is the input, a negative worker count, Ray asked for but not installed."""
     if not src.is_dir():
         raise NotADirectoryError(f"{src} is not a folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -361,39 +398,38 @@ def ground_episodes(
         raise ValueError(f"workers must be >= 0, got {workers}")
     if ray_address is not None:
         _import_ray()  # fail before touching any file
-    spec = spec or GrounderSpec()
-    jobs, skipped, ignored = _plan(src, out)
 
-    if not jobs:
-        backend, n_workers = "none", 0
-    elif ray_address is not None:
-        backend, n_workers = "ray", workers or os.cpu_count() or 1
-    elif workers == 0 or (workers is None and len(jobs) <= 1):
-        backend, n_workers = "inline", 1
-    else:
-        backend, n_workers = "processes", max(1, min(workers or os.cpu_count() or 1, len(jobs)))
 
+def _choose_backend(n_jobs: int, workers: int | None, ray_address: str | None) -> tuple[str, int]:
+    """(backend, workers) for `n_jobs` episodes: Ray when an address is given, this process for one episode
+    or `workers=0` (no spawn cost), else local processes, never more than there are episodes."""
+    if not n_jobs:
+        return "none", 0
+    if ray_address is not None:
+        return "ray", workers or os.cpu_count() or 1
+    if workers == 0 or (workers is None and n_jobs <= 1):
+        return "inline", 1
+    return "processes", max(1, min(workers or os.cpu_count() or 1, n_jobs))
+
+
+def _run_jobs(
+    jobs: list[_Job], spec: GrounderSpec, backend: str, n_workers: int, workers: int | None,
+    ray_address: str | None, bar: tqdm,
+) -> tuple[list[EpisodeResult], list[tuple[Path, str]]]:
+    """Run every job on `backend`; (results, failures as (source, why)) in the order they finish."""
     results: list[EpisodeResult] = []
     failed: list[tuple[Path, str]] = []
-    with tqdm(total=sum(j.frames for j in jobs), unit="frame", desc="ground episodes",
-              disable=not progress) as bar:
-        if jobs:
-            if backend == "ray":
-                runs = _run_ray(jobs, spec, workers, str(ray_address), bar)
-            elif backend == "inline":
-                runs = _run_inline(jobs, spec, bar)
-            else:
-                runs = _run_processes(jobs, spec, n_workers, bar)
-            for job, res in runs:
-                if isinstance(res, EpisodeResult):
-                    results.append(res)
-                else:
-                    failed.append((job.source, res))
-    seconds = time.perf_counter() - t0
-    frames = sum(r.frames for r in results)
-    report = BatchReport(episodes=len(results), frames=frames, seconds=seconds,
-                         frames_per_s=frames / seconds if seconds > 0 else 0.0, skipped=skipped,
-                         results=results, failed=failed, ignored=ignored, backend=backend, workers=n_workers)
-    if progress:
-        print(report.text(), file=sys.stderr)
-    return report
+    if not jobs:
+        return results, failed
+    if backend == "ray":
+        runs = _run_ray(jobs, spec, workers, str(ray_address), bar)
+    elif backend == "inline":
+        runs = _run_inline(jobs, spec, bar)
+    else:
+        runs = _run_processes(jobs, spec, n_workers, bar)
+    for job, res in runs:
+        if isinstance(res, EpisodeResult):
+            results.append(res)
+        else:
+            failed.append((job.source, res))
+    return results, failed

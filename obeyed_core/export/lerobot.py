@@ -405,14 +405,7 @@ def export_lerobot(
         infos = {k: video_info(tmp / VIDEO_PATH.format(episode_chunk=0, video_key=k, episode_index=0)) for k in keys}
         _write_meta(tmp, _info(keys, plans[0].shapes, infos, exported, tasks, fps, robot_type), tasks, exported,
                     stats_rows)
-        _json(tmp / PROVENANCE_PATH, {
-            "exporter": "obeyed-studio export lerobot", "views": views, "video_keys": list(keys),
-            "encoder": encoder, "repo_id": repo_id,
-            "episodes": [{"episode_index": e.episode_index, "source": e.source.name, "frames": e.frames,
-                          "recovered": e.recovered, "dropped_trailing_steps": e.dropped_trailing,
-                          "grounding": e.grounding} for e in exported],
-            "skipped": [{"source": s.path.name, "reason": s.reason} for s in skipped],
-        })  # fmt: skip
+        _write_provenance(tmp, views, keys, encoder, repo_id, exported, skipped)
         _commit(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -424,6 +417,20 @@ def export_lerobot(
     if progress:
         print(report.text(), file=sys.stderr)
     return report
+
+
+def _write_provenance(tmp: Path, views: Views, keys: dict[str, tuple[View, str]], encoder: str, repo_id: str,
+                      exported: list[ExportedEpisode], skipped: list[SkippedEpisode]) -> None:
+    """meta/obeyed_export.json: which recording each episode came from, how it was grounded, and what was
+    skipped and why; lerobot never reads it, a person auditing the dataset does."""
+    _json(tmp / PROVENANCE_PATH, {
+        "exporter": "obeyed-studio export lerobot", "views": views, "video_keys": list(keys),
+        "encoder": encoder, "repo_id": repo_id,
+        "episodes": [{"episode_index": e.episode_index, "source": e.source.name, "frames": e.frames,
+                      "recovered": e.recovered, "dropped_trailing_steps": e.dropped_trailing,
+                      "grounding": e.grounding} for e in exported],
+        "skipped": [{"source": s.path.name, "reason": s.reason} for s in skipped],
+    })  # fmt: skip
 
 
 def _check_fps(fps: float) -> int:

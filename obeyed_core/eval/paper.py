@@ -10,6 +10,10 @@ Episodes go through one adapter, `run_cell_episode` (policy cells) or `run_groun
 cells: the scripted expert acts while a grounder in the ablation mode watches). Work is spread per episode
 over spawned local processes (each builds one SimWorld and reuses it, with the policies it has built) or
 over Ray tasks.
+
+Why one module of ~500 lines: it is the one evaluation run, from the plan of the grid through the per-episode
+adapters and the three ways to spread them (inline, processes, Ray) to results.json; PaperConfig and Job are
+what every part passes on. The report is a module of its own.
 """
 
 from __future__ import annotations

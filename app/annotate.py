@@ -22,6 +22,10 @@ with the record it wrote (its revision and masks), never with a re-read another 
 Every 422 has FastAPI's validation shape ({"detail": [{"loc", "msg", "type"}]}), the hand-raised ones
 (a bad RLE, an unreadable or corrupt episode) included; 404 / 400 / 413 answer {"detail": "<reason>"}.
 A body over MAX_BODY_BYTES is refused with 413 before it is parsed; a frame holds at most MAX_INSTANCES.
+
+Why one module of ~400 lines: it is the one router of the page above, each group of routes a function of its
+own; the store, the suggestions, the export and the request models are modules of their own
+(obeyed_core.annotate, app/annotate_suggest.py, app/annotate_export.py, app/annotate_models.py).
 """
 
 from __future__ import annotations

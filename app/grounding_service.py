@@ -13,6 +13,10 @@ at a time, since the backends are shared), so the event loop keeps answering `/h
 Limits, checked before any work: the body and each field have a byte limit and unknown fields are refused
 while the body streams in; image sizes are read from the PNG / JPEG / .npy header and refused over
 `MAX_SIDE` or `MAX_PIXELS` before decoding; JSON fields nested deeper than `MAX_JSON_DEPTH` are refused.
+
+Why one module of ~400 lines: it is one service; its upload decoders exist for these limits (sizes read from
+headers before decoding, bounded JSON) and are tested through its routes. The byte limits shared with the
+other upload routes are in app/upload_limits.py.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ starts a teleop one. Every episode starts from a fresh reset of the chosen scena
 the policy is done, at the step limit (the outcome says "cut at limit"), when the operator resets,
 changes scenario or policy, presses "end episode", or the studio stops; each becomes one MCAP file with
 the typed EpisodeMeta and Outcome.
+
+Why one module of ~600 lines: it is one class, the worker that owns the world. Every public method is an
+operator command queued to that one thread, and the episode loop and the teleop commands share its private
+state (runner, recorder, world), so a split would only pass that state across a module boundary.
 """
 
 from __future__ import annotations

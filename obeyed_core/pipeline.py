@@ -9,6 +9,11 @@ depth branch runs beside segmentation and grounding, as in the paper's faster va
 
 `GrounderSpec` is the same thing by value (backend spec strings + GrounderConfig): frozen and picklable, so
 it crosses process boundaries and keys caches; `spec.build()` makes the grounder.
+
+Why one module of ~450 lines: it reads like the paper's figure of the module on purpose (segment, ground the
+base view, carry to the wrist view, track, gate, mask the depth), in the order a frame goes through them;
+every stage's algorithm is a module of its own (segment, vlm, crossview, grounding, tracking, geometry) and
+this file only orders them.
 """
 
 from __future__ import annotations

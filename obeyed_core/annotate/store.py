@@ -15,6 +15,10 @@ revision number (0 = nothing saved, the recording is the annotation); a save nam
 made from, and one made from a stale revision raises `ConflictError` (the API answers 409).
 
 A record that only flips the reviewed flag points at the label PNGs of the revision it came from.
+
+Why one module of ~400 lines: it is the one place that reads and writes this layout (the lock, the records,
+their PNGs), and it reads the recording's own proposals too, since they are a frame's revision 0: an unsaved
+and a saved frame come out as the same record.
 """
 
 from __future__ import annotations

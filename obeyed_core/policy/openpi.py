@@ -11,6 +11,10 @@ the first H actions of each chunk and then re-queries (openpi's `ActionChunkBrok
 H = 10 at 10 Hz, the paper), waits for a server that is still starting up but gives up with a clear
 message after a deadline, bounds each reply by a timeout, reconnects once when a connection drops, and
 validates the reply before a robot acts on it.
+
+Why one module of ~400 lines: it is one client of one wire protocol (connect, metadata, request, reply,
+reconnect) with the chunk execution that openpi's server expects of it; the msgpack codec and the observation
+key maps are modules of their own.
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ transform channel uses the files under `schemas/`, copied byte for byte from git
 has no schema for (joint states, actions, the grounding record, the proposals' masks) uses documented
 schemas of ours under `schemas/obeyed/`, named `obeyed.*`. Binary fields are base64 strings, as
 Foxglove's JSON schemas declare (`"contentEncoding": "base64"`).
+
+Why one module of ~400 lines: it is the wire format of every message the recorder writes and the reader reads,
+each builder beside its decoder, so an encoding changes in one place for both sides.
 """
 
 from __future__ import annotations

@@ -35,6 +35,9 @@ Crash safety: the file is written as "<name>.mcap.part" through an unbuffered fi
 mcap writer closes (every `chunk_size` bytes) is in the OS the moment it is written; a SIGKILL loses only
 the chunk still in memory, and the plain mcap NonSeekingReader streams everything before the cut. `finish` writes the summary, fsyncs and renames to "<name>.mcap"
 atomically. `catalog.check_episode(..., recover=True)` turns a left-over ".part" into a valid file.
+
+Why one module of ~400 lines: it is the writer of this one layout (topics, metadata records, the crash-safe
+file), which the text above documents in full; the message formats are in record/foxglove.py.
 """
 
 from __future__ import annotations

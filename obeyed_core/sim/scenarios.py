@@ -16,6 +16,9 @@ What every sampled scene guarantees (rejection sampling, bounded tries, `Placeme
     holds for all three row objects, since any of them may be the target.
 Spatial rows run along the base image's horizontal (the ground direction of the camera's x axis, +-
 `ROW_JITTER`), spaced >= `ROW_MIN_SPACING`, and left / middle / right is read off the projected base image.
+
+Why one module of ~400 lines: it is the sampler of the guarantees above, each one of its checks, so the checks
+stay beside the rejection loop that retries on them.
 """
 
 from __future__ import annotations

@@ -4,6 +4,10 @@ VLMs wrap answers in ```json fences, answer Python dicts instead of JSON, drop q
 get cut off by the token limit, say "mark 3", or rename the objects slightly. The
 grounding step must still get a usable, consistent answer, and the user must see what was wrong: every
 repair or dropped item is noted in `problems`.
+
+Why one module of ~400 lines: it is one forgiving parser; its repairs (fences, Python dicts, cut-off JSON,
+loose lines, renamed names) are tried in order by its two entry points and share one list of problems and one
+name matching.
 """
 
 from __future__ import annotations

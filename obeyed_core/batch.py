@@ -12,6 +12,9 @@ Episodes are independent, frames within one are not (the tracker carries state),
 per episode: over local processes (spawned, one PerceptionGrounder each, reused across episodes) or over
 Ray tasks with `ray_address`. Resumable: an output that is a finished recording made by this command
 from the same input, with all its frames, is skipped; a ".part" left by a killed run is removed and redone.
+
+Why one module of ~400 lines: it is one command, grounding one episode and spreading many over this process,
+local processes or Ray; the plan, the resume check and the report are shared by all three ways.
 """
 
 from __future__ import annotations

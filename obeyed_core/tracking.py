@@ -157,9 +157,8 @@ class MaskTracker:
         p_cent = (P @ grid) / np.maximum(p_area, 1.0)[:, None]
         return P, p_area, p_cent
 
-    def _assign_robot(
-        self, robot_idx: list[int], robot_now: np.ndarray, p_cent: np.ndarray, ids: list[int | None]
-    ) -> int | None:
+    def _assign_robot(self, robot_idx: list[int], robot_now: np.ndarray, p_cent: np.ndarray,
+                      ids: list[int | None]) -> int | None:
         """The robot: one track for all arm proposals (there is one robot, and its mask changes too fast for
         IoU to follow). Returns that track's id, born here if the arm is seen for the first time."""
         robot_tid = next((t.id for t in self.tracks.values() if t.cls == "robot_arm"), None)
@@ -181,10 +180,8 @@ class MaskTracker:
             predicted.append(_shift(small, *np.round(t.velocity / s).astype(int)))
         return np.stack(predicted).reshape(len(obj_tracks), -1).astype(np.float32)
 
-    def _match_objects(
-        self, obj_idx: list[int], P: np.ndarray, p_area: np.ndarray, p_cent: np.ndarray,
-        ids: list[int | None],
-    ) -> dict[int, list[int]]:
+    def _match_objects(self, obj_idx: list[int], P: np.ndarray, p_area: np.ndarray, p_cent: np.ndarray,
+                       ids: list[int | None]) -> dict[int, list[int]]:
         """Objects: Hungarian on IoU with each track's motion-predicted previous mask, then the jump and
         fragment passes for the leftovers. Fills `ids`; returns track id -> the proposals it took."""
         obj_tracks = [t for t in self.tracks.values() if t.cls != "robot_arm"]
@@ -207,10 +204,8 @@ class MaskTracker:
         self._match_fragments(obj_idx, obj_tracks, ids, matched_tracks, p_area, inter)
         return matched_tracks
 
-    def _match_fragments(
-        self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
-        matched: dict[int, list[int]], p_area: np.ndarray, inter: np.ndarray,
-    ) -> None:
+    def _match_fragments(self, obj_idx: list[int], obj_tracks: list[Track], ids: list[int | None],
+                         matched: dict[int, list[int]], p_area: np.ndarray, inter: np.ndarray) -> None:
         """Leftovers mostly inside a matched track's predicted mask are fragments of it (the arm cutting an
         object in two): they take that track's id, the one holding the largest share of their pixels."""
         col_of = {t.id: j for j, t in enumerate(obj_tracks)}

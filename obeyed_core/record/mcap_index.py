@@ -9,6 +9,9 @@ decompresses the chunk that holds it (a small LRU cache keeps random access chea
 
 Nothing here knows what the topics mean: `record.reader.EpisodeReader` decodes OBEYED episodes on top of
 it, and `datasets.mcap_source` reads other tools' recordings through it.
+
+Why one module of ~400 lines: it is one index, filled either from the summary or, after a crash, by walking
+the records; both fill the same tables that every lookup reads, so the two ways in stay beside them.
 """
 
 from __future__ import annotations

@@ -1,5 +1,9 @@
 """Segmentation training data from recorded episodes: YOLO-seg or COCO, corrected masks where they exist.
 
+One module because it holds one concept, the export: choosing each frame-view's masks, the train / val
+split and the two label writers share the `_Image` records and the `ExportReport` they fill, and no other
+module uses any of them apart.
+
 For every exported frame and view: the saved correction (obeyed_core.annotate) if there is one, else the
 recording's proposals, else (sim episodes) the ground truth grouped as the sim segmenter groups it. The
 image is the recorded JPEG copied byte for byte (never re-encoded), written once.
@@ -161,6 +165,31 @@ def export_seg(
         on_progress: called with (done, total) frame-views, e.g. for the annotation page's progress bar.
     """
     t0 = time.monotonic()
+    views = _check_args(fmt, classes, every_n, views)
+    out = contained(out, Path(out).parent)  # a linked export folder would be written where it points
+    _check_target(out, overwrite)
+
+    report = ExportReport(out=out, fmt=fmt, classes=[], splits={s: SplitReport() for s in SPLITS})
+    by_name, split_of = _plan_splits(Path(episodes_dir), val_fraction, seed, report)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        opts = _ViewOptions(views, tmp, every_n, reviewed_only)
+        images = _collect_images(by_name, split_of, opts, report, fmt, progress, on_progress)
+        _write_labels(tmp, out, images, report, fmt, classes, coco_masks, yolo_parts)
+        report.seconds = time.monotonic() - t0
+        write_json(tmp / MANIFEST, report.to_json())
+        report.files.append(MANIFEST)
+        _move_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _check_args(fmt: str, classes: str, every_n: int, views: Sequence[View]) -> tuple[View, ...]:
+    """Reject bad options before anything is read or written; returns the views as a tuple."""
     if fmt not in ("yolo", "coco"):
         raise ValueError(f"format must be 'yolo' or 'coco', got {fmt!r}")
     if classes not in ("two", "names"):
@@ -171,11 +200,13 @@ def export_seg(
     for v in views:
         if v not in VIEWS:
             raise ValueError(f"unknown view {v!r}; choose from {VIEWS}")
-    out = contained(out, Path(out).parent)  # a linked export folder would be written where it points
-    _check_target(out, overwrite)
+    return views
 
-    report = ExportReport(out=out, fmt=fmt, classes=[], splits={s: SplitReport() for s in SPLITS})
-    rows = _readable_episodes(Path(episodes_dir), report)
+
+def _plan_splits(episodes_dir: Path, val_fraction: float, seed: int,
+                 report: ExportReport) -> tuple[dict[str, EpisodeSummary], dict[str, str]]:
+    """The readable episodes by name and the split each one goes to (train / val, by episode)."""
+    rows = _readable_episodes(episodes_dir, report)
     if not rows:
         why = "; ".join(f"{s['episode']}: {s['reason']}" for s in report.skipped)
         raise ValueError(f"no readable episode in {episodes_dir}" + (f" ({why})" if why else ""))
@@ -186,50 +217,74 @@ def export_seg(
     split_of = {n: split for split, ns in splits.items() for n in ns}
     if val_fraction > 0 and not any(v == "val" for v in split_of.values()):
         report.warnings.append("only one episode: the val split is empty")
+    return by_name, split_of
 
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    total = sum(s.frames for s in rows) * len(views)
+
+@dataclass(frozen=True)
+class _ViewOptions:
+    """What decides, for every frame-view, whether and where it is exported."""
+
+    views: tuple[View, ...]
+    tmp: Path
+    every_n: int
+    reviewed_only: bool
+
+
+def _collect_images(by_name: dict[str, EpisodeSummary], split_of: dict[str, str], opts: _ViewOptions,
+                    report: ExportReport, fmt: Format, progress: bool,
+                    on_progress: Callable[[int, int], None] | None) -> list[_Image]:
+    """Copy the image of every exported frame-view into `opts.tmp` and return them with their masks."""
+    total = sum(s.frames for s in by_name.values()) * len(opts.views)
     done = 0
     images: list[_Image] = []
-    try:
-        bar_args = {"total": total, "desc": f"export {fmt}", "unit": "img", "disable": not progress}
-        with tqdm(**bar_args, file=sys.stderr) as bar:
-            for name in sorted(by_name):
-                split = split_of[name]
-                report.splits[split].episodes.append(name)
-                with EpisodeReader(by_name[name].path) as ep:
-                    store = AnnotationStore(ep.path)
-                    status = {v: store.frames(v) for v in views}
-                    for i in range(len(ep)):
-                        recorded: EpisodeFrame | None = None
-                        for v in views:
-                            img, recorded = _export_view(ep, store, status[v].get(i), name, i, v, split, tmp,
-                                                         every_n, reviewed_only, recorded, report)
-                            if img is not None:
-                                images.append(img)
-                            done += 1
-                            bar.update(1)
-                            if on_progress is not None:
-                                on_progress(done, total)
-        report.classes = _class_names(images, classes)
-        if fmt == "yolo":
-            _write_yolo(tmp, out, images, report, classes, yolo_parts)
-        else:
-            _write_coco(tmp, images, report, classes, coco_masks)
-        for img in images:
-            s = report.splits[img.split]
-            s.images += 1
-            s.instances += len(img.objects)
-        report.seconds = time.monotonic() - t0
-        write_json(tmp / MANIFEST, report.to_json())
-        report.files.append(MANIFEST)
-        _move_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return report
+    bar_args = {"total": total, "desc": f"export {fmt}", "unit": "img", "disable": not progress}
+    with tqdm(**bar_args, file=sys.stderr) as bar:
+
+        def tick() -> None:
+            nonlocal done
+            done += 1
+            bar.update(1)
+            if on_progress is not None:
+                on_progress(done, total)
+
+        for name in sorted(by_name):
+            split = split_of[name]
+            report.splits[split].episodes.append(name)
+            images += _export_episode(by_name[name].path, name, split, opts, report, tick)
+    return images
+
+
+def _export_episode(path: Path, name: str, split: str, opts: _ViewOptions, report: ExportReport,
+                    tick: Callable[[], None]) -> list[_Image]:
+    """Every frame-view of one episode; `tick` is called once per frame-view, exported or not."""
+    images = []
+    with EpisodeReader(path) as ep:
+        store = AnnotationStore(ep.path)
+        status = {v: store.frames(v) for v in opts.views}
+        for i in range(len(ep)):
+            recorded: EpisodeFrame | None = None
+            for v in opts.views:
+                img, recorded = _export_view(ep, store, status[v].get(i), name, i, v, split, opts.tmp,
+                                             opts.every_n, opts.reviewed_only, recorded, report)
+                if img is not None:
+                    images.append(img)
+                tick()
+    return images
+
+
+def _write_labels(tmp: Path, out: Path, images: list[_Image], report: ExportReport, fmt: Format,
+                  classes: ClassMode, coco_masks: Literal["rle", "polygons"],
+                  yolo_parts: Literal["join", "split"]) -> None:
+    """The class list, the labels in `fmt`, and the image / instance counts per split."""
+    report.classes = _class_names(images, classes)
+    if fmt == "yolo":
+        _write_yolo(tmp, out, images, report, classes, yolo_parts)
+    else:
+        _write_coco(tmp, images, report, classes, coco_masks)
+    for img in images:
+        s = report.splits[img.split]
+        s.images += 1
+        s.instances += len(img.objects)
 
 
 def _readable_episodes(episodes_dir: Path, report: ExportReport) -> list[EpisodeSummary]:

@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from obeyed_core.crossview import Crossview
-from obeyed_core.datasets.catalog import LeRobotDataset, McapDataset, open_dataset
+from obeyed_core.datasets.catalog import EpisodeRow, LeRobotDataset, McapDataset, open_dataset
 from obeyed_core.datasets.source import DATASET_OUTCOME, DatasetError, EpisodeSource
 from obeyed_core.pipeline import GrounderConfig, GrounderSpec
 from obeyed_core.record import EpisodeRecorder
@@ -144,39 +144,14 @@ def ground_dataset(
     out = Path(out)
     if isinstance(ds, LeRobotDataset):
         check_output(Path(path), out, overwrite)
-    m = ds.mapping
-    if m.base is None or m.wrist is None:
-        raise DatasetError(f"grounding needs a base and a wrist camera; mapped base={m.base} wrist={m.wrist}: set "
-                           "them with `obeyed dataset map PATH --base KEY --wrist KEY`")
-    if depth is None:
-        if set(m.depth) != set(VIEWS):
-            raise DatasetError("the dataset has no depth for both views; give --depth depth-anything:PATH "
-                               "(or map depth topics)")
-        depth = "sensor"
-    if segmenter == "tabletop" and set(m.depth) != set(VIEWS):
-        raise DatasetError("--segmenter tabletop needs metric depth in both views, which the dataset does not have "
-                           "(estimated depth is relative); use --segmenter yolo:PATH")
-    if segmenter == "sim":
-        raise DatasetError("--segmenter sim reads the simulator's ground truth, which a dataset does not have; "
-                           "use yolo:PATH (or tabletop with metric depth)")
+    depth = _check_grounding(ds, segmenter, depth)
     xv = pick_crossview(ds, crossview)
     cfg = replace(config or GrounderConfig(), crossview=xv)
     work = work_dir(out)
     imp, grounded = work / "import", work / "grounded"
     rows = ds.episodes()
-    calibrated = xv == "geometric"
-    done = skipped = 0
-    with tqdm(total=len(rows), unit="episode", desc="import", disable=not progress) as bar:
-        for r in rows:
-            target = imp / import_name(ds.name, r.index)
-            if _imported(target, r.frames):
-                skipped += 1
-            else:
-                target.unlink(missing_ok=True)
-                with ds.episode(r.index) as src:
-                    import_episode(src, target, calibrated=calibrated, instruction=instruction)
-                done += 1
-            bar.update(1)
+    done, skipped = _import_all(ds, rows, imp, calibrated=xv == "geometric", instruction=instruction,
+                                progress=progress)
     rep = ground_episodes(imp, grounded, spec=GrounderSpec(segmenter, vlm, depth, cfg), workers=workers,
                           ray_address=ray_address, progress=progress)
     if rep.failed or rep.ignored:
@@ -197,3 +172,42 @@ def ground_dataset(
     if progress:
         print(f"grounded dataset at {out} ({writer.get('format')}), work files in {work}", file=sys.stderr)
     return report
+
+
+def _check_grounding(ds: LeRobotDataset | McapDataset, segmenter: str, depth: str | None) -> str:
+    """Refuse a dataset or backend choice that cannot ground it, before any file is written; returns the
+    depth spec (`sensor` for the dataset's own depth when `depth` is None)."""
+    m = ds.mapping
+    if m.base is None or m.wrist is None:
+        raise DatasetError(f"grounding needs a base and a wrist camera; mapped base={m.base} wrist={m.wrist}: set "
+                           "them with `obeyed dataset map PATH --base KEY --wrist KEY`")
+    if depth is None:
+        if set(m.depth) != set(VIEWS):
+            raise DatasetError("the dataset has no depth for both views; give --depth depth-anything:PATH "
+                               "(or map depth topics)")
+        depth = "sensor"
+    if segmenter == "tabletop" and set(m.depth) != set(VIEWS):
+        raise DatasetError("--segmenter tabletop needs metric depth in both views, which the dataset does not have "
+                           "(estimated depth is relative); use --segmenter yolo:PATH")
+    if segmenter == "sim":
+        raise DatasetError("--segmenter sim reads the simulator's ground truth, which a dataset does not have; "
+                           "use yolo:PATH (or tabletop with metric depth)")
+    return depth
+
+
+def _import_all(ds: LeRobotDataset | McapDataset, rows: list[EpisodeRow], imp: Path, *, calibrated: bool,
+                instruction: str | None, progress: bool) -> tuple[int, int]:
+    """Stage 1: every dataset episode as a recorded episode in `imp`; returns (imported, kept from a rerun)."""
+    done = skipped = 0
+    with tqdm(total=len(rows), unit="episode", desc="import", disable=not progress) as bar:
+        for r in rows:
+            target = imp / import_name(ds.name, r.index)
+            if _imported(target, r.frames):
+                skipped += 1
+            else:
+                target.unlink(missing_ok=True)
+                with ds.episode(r.index) as src:
+                    import_episode(src, target, calibrated=calibrated, instruction=instruction)
+                done += 1
+            bar.update(1)
+    return done, skipped

@@ -19,6 +19,7 @@ import json
 import math
 import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from obeyed_core.datasets.catalog import LeRobotDataset, McapDataset
-from obeyed_core.datasets.lerobot import INDEX_COLUMNS, column_array
+from obeyed_core.datasets.lerobot import INDEX_COLUMNS, EpisodeInfo, column_array
 from obeyed_core.datasets.source import DatasetError
 from obeyed_core.export.lerobot import _commit
 from obeyed_core.export.lerobot_stats import (
@@ -175,8 +176,7 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
     ep_rows: list[dict[str, Any]] = []
     ep_stats: list[dict[str, dict[str, np.ndarray]]] = []
     tables: list[pa.Table] = []
-    shapes: dict[str, tuple[int, int, int]] = {}
-    writers: dict[str, VideoWriter] = {}
+    videos = _Videos(tmp, encoder, fps, v3)
     frames_so_far = 0
     total = sum(e.length for e in folder.episodes)
     try:
@@ -184,64 +184,98 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
             for info in folder.episodes:
                 if info.index not in grounded:
                     raise DatasetError(f"episode {info.index} has no grounded episode")
-                t = folder.rows(info)
-                n = info.length
-                picks: dict[str, list[np.ndarray]] = {k: [] for k in streams}
-                wanted = set(sample_indices(n))
-                for i, images in enumerate(_iter_images(ds, info.index, grounded[info.index], streams, n)):
-                    for key, img in images.items():
-                        if key not in shapes:
-                            shapes[key] = tuple(int(s) for s in img.shape)  # type: ignore[assignment]
-                        elif tuple(img.shape) != shapes[key]:
-                            raise DatasetError(f"episode {info.index} frame {i}: {key} is {img.shape}, earlier "
-                                               f"frames {shapes[key]} (one LeRobot dataset has one shape per key)")
-                        if key not in writers:
-                            rel = (V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0) if v3 else
-                                   V21_VIDEO.format(episode_chunk=info.index // CHUNKS_SIZE, video_key=key,
-                                                    episode_index=info.index))
-                            writers[key] = VideoWriter(tmp / rel, encoder, fps, img.shape[0], img.shape[1])
-                        writers[key].add(img)
-                        if i in wanted:
-                            picks[key].append(auto_downsample_height_width(np.transpose(img, (2, 0, 1))))
-                    bar.update(1)
-                if not v3:
-                    _close_all(writers)
-                    rel = V21_DATA.format(episode_chunk=info.index // CHUNKS_SIZE, episode_index=info.index)
-                    (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-                    pq.write_table(t, tmp / rel)
-                else:
-                    tables.append(t)
-                st = _numeric_stats(t, folder.features)
-                for key in streams:
-                    st[key] = image_stats(np.stack(picks[key]))
-                ep_stats.append(st)
-                row: dict[str, Any] = {"episode_index": info.index, "tasks": info.tasks, "length": n}
+                t, st = _write_episode(ds, info, grounded[info.index], streams, videos, bar)
                 if v3:
-                    row.update({"data/chunk_index": 0, "data/file_index": 0, "dataset_from_index": frames_so_far,
-                                "dataset_to_index": frames_so_far + n})
-                    for key in streams:
-                        row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
-                                    f"videos/{key}/from_timestamp": frames_so_far / fps,
-                                    f"videos/{key}/to_timestamp": (frames_so_far + n) / fps})
-                ep_rows.append(row)
-                frames_so_far += n
-        _close_all(writers)
+                    tables.append(t)
+                ep_stats.append(st)
+                ep_rows.append(_episode_row(info, frames_so_far, streams, fps, v3))
+                frames_so_far += info.length
+        videos.close_all()
     finally:
-        for w in writers.values():  # only on an error: the output is removed anyway
-            with contextlib.suppress(Exception):
-                w.close()
+        videos.abandon()
     first_video = {k: (tmp / (V30_VIDEO.format(video_key=k, chunk_index=0, file_index=0) if v3 else
                               V21_VIDEO.format(episode_chunk=0, video_key=k,
                                                episode_index=folder.episodes[0].index))) for k in streams}
-    features = _features(folder.features, streams, shapes, {k: video_info(p) for k, p in first_video.items()})
+    features = _features(folder.features, streams, videos.shapes, {k: video_info(p) for k, p in first_video.items()})
     _write_meta(ds, tmp, version, features, tasks, ep_rows, ep_stats, tables, frames_so_far, fps, len(streams))
     return {"episodes": len(ep_rows), "frames": frames_so_far, "tasks": len(tasks)}
 
 
-def _close_all(writers: dict[str, VideoWriter]) -> None:
-    """Close and forget every open video writer."""
-    while writers:
-        writers.popitem()[1].close()
+@dataclass
+class _Videos:
+    """Run state of the video streams: the open writers and the frame shape each key has (one LeRobot
+    dataset has one shape per key). v2.1 has one video file per episode, v3.0 one per key."""
+
+    tmp: Path
+    encoder: str
+    fps: int
+    v3: bool
+    writers: dict[str, VideoWriter] = field(default_factory=dict)
+    shapes: dict[str, tuple[int, int, int]] = field(default_factory=dict)
+
+    def add(self, key: str, img: np.ndarray, episode: int, i: int) -> None:
+        """Frame `i` of `episode` for stream `key`; opens its video file on the first frame."""
+        if key not in self.shapes:
+            self.shapes[key] = tuple(int(s) for s in img.shape)  # type: ignore[assignment]
+        elif tuple(img.shape) != self.shapes[key]:
+            raise DatasetError(f"episode {episode} frame {i}: {key} is {img.shape}, earlier "
+                               f"frames {self.shapes[key]} (one LeRobot dataset has one shape per key)")
+        if key not in self.writers:
+            rel = (V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0) if self.v3 else
+                   V21_VIDEO.format(episode_chunk=episode // CHUNKS_SIZE, video_key=key, episode_index=episode))
+            self.writers[key] = VideoWriter(self.tmp / rel, self.encoder, self.fps, img.shape[0], img.shape[1])
+        self.writers[key].add(img)
+
+    def close_all(self) -> None:
+        """Close and forget every open video writer."""
+        while self.writers:
+            self.writers.popitem()[1].close()
+
+    def abandon(self) -> None:
+        """Close what is still open, ignoring errors: only after a failure, whose output is removed anyway."""
+        for w in self.writers.values():
+            with contextlib.suppress(Exception):
+                w.close()
+
+
+def _write_episode(ds: LeRobotDataset, info: EpisodeInfo, grounded: Path, streams: dict[str, tuple[str, View | None]],
+                   videos: _Videos, bar: tqdm) -> tuple[pa.Table, dict[str, dict[str, np.ndarray]]]:
+    """One episode's frames into the videos (v2.1: also its data file, its videos closed); returns its
+    table and its statistics (images sampled as lerobot samples them)."""
+    t = ds.folder.rows(info)
+    n = info.length
+    picks: dict[str, list[np.ndarray]] = {k: [] for k in streams}
+    wanted = set(sample_indices(n))
+    for i, images in enumerate(_iter_images(ds, info.index, grounded, streams, n)):
+        for key, img in images.items():
+            videos.add(key, img, info.index, i)
+            if i in wanted:
+                picks[key].append(auto_downsample_height_width(np.transpose(img, (2, 0, 1))))
+        bar.update(1)
+    if not videos.v3:
+        videos.close_all()
+        rel = V21_DATA.format(episode_chunk=info.index // CHUNKS_SIZE, episode_index=info.index)
+        (videos.tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(t, videos.tmp / rel)
+    st = _numeric_stats(t, ds.folder.features)
+    for key in streams:
+        st[key] = image_stats(np.stack(picks[key]))
+    return t, st
+
+
+def _episode_row(info: EpisodeInfo, start: int, streams: dict[str, tuple[str, View | None]], fps: int,
+                 v3: bool) -> dict[str, Any]:
+    """The episode's row of meta/episodes; v3.0 adds where its frames lie in the shared data and video files."""
+    n = info.length
+    row: dict[str, Any] = {"episode_index": info.index, "tasks": info.tasks, "length": n}
+    if v3:
+        row.update({"data/chunk_index": 0, "data/file_index": 0, "dataset_from_index": start,
+                    "dataset_to_index": start + n})
+        for key in streams:
+            row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
+                        f"videos/{key}/from_timestamp": start / fps,
+                        f"videos/{key}/to_timestamp": (start + n) / fps})
+    return row
 
 
 def _iter_images(ds: LeRobotDataset, index: int, grounded: Path, streams: dict[str, tuple[str, View | None]], n: int):  # noqa: ANN202

@@ -1,5 +1,9 @@
 """Procedural grocery objects (the paper's 8 seen + 7 unseen) and tabletop backgrounds for the SAPIEN world.
 
+One module for the sim's procedural visual catalogue (what the world puts on the table): the backgrounds
+are face-coloured meshes built with the objects' colour helpers (`color_visuals`, `Rgb`). Its seam, if it
+grows, is the backgrounds section at the end, which uses the objects part and is never used by it.
+
 Every object is a stack of convex "segments": a loft between two convex cross-sections (ellipse or rounded
 rectangle) at two heights, coloured as body, label band or cap. One description gives the visual mesh (the
 segments concatenated, face colours), the collision shape (each segment is one convex part, as SAPIEN's

@@ -10,6 +10,11 @@ Frames are decoded on demand (`EpisodeReader.frame`, one or two chunks each), so
 costs its index, the joint / action series for the plots and one frame, whatever its length. The marks
 and selection layers are redrawn from the recorded proposals and grounding with the same code the live
 view uses; the policy layer is the recorded grounded image through openpi's resize-with-pad.
+
+This stays one module because it holds one concept, the replay of one opened episode: the picker, the
+plots' playhead, the frame shown in the views and the playback thread all read and move the same state
+(the opened episode and its shown frame under one lock); the functions above the class only format its
+labels, panel and plot data or resolve an episode name.
 """
 
 from __future__ import annotations
@@ -163,33 +168,94 @@ class RolloutBrowser:
         self._shown = -1  # frame index in the views
         #: (monotonic time, frame index) of every frame drawn by playback: the achieved frame rate.
         self.play_log: list[tuple[float, int]] = []
-        gui = server.gui
         with tabs.add_tab("Rollouts", viser.Icon.MOVIE):
-            self.replay_md = gui.add_markdown("*Live stream in the camera views.*")
-            back = gui.add_button("Back to live", icon=viser.Icon.PLAYER_PLAY, disabled=True)
-            self.back = back
-            with gui.add_folder("Filters", expand_by_default=False):
-                self.f_outcome = gui.add_dropdown("Outcome", OUTCOMES, initial_value=ALL)
-                self.f_policy = gui.add_dropdown("Policy", (ALL,), initial_value=ALL)
-                self.f_scenario = gui.add_dropdown("Scenario", (ALL,), initial_value=ALL)
-            self.episode_dd = gui.add_dropdown("Episode", [NO_EPISODE], initial_value=NO_EPISODE)
-            refresh = gui.add_button("Refresh catalog", icon=viser.Icon.REFRESH)
-            self.meta_md = gui.add_markdown("*Pick an episode.*")
-            self.layer = gui.add_dropdown("Rollout layer", list(LAYER_LABELS.values()),
-                                          initial_value=LAYER_LABELS["selection"])
-            self._plot_folder = gui.add_folder("Joint states and actions")
-            self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True,
-                                         hint="seek: the plots above show this frame's playhead")
-            self.controls = gui.add_button_group("Playback", ("<", "play", "pause", ">"))
-            self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x",
-                                          hint="times the recording's control rate")
-            self.time_md = gui.add_markdown("")
-            with gui.add_folder("Your own data (LeRobot dataset / MCAP)", expand_by_default=dataset is not None):
-                self.dataset_path = gui.add_text("Dataset path", initial_value=str(dataset or ""))
-                open_ds = gui.add_button("Open dataset", icon=viser.Icon.FOLDER_OPEN)
-                self.flag = gui.add_dropdown("Episode flag", ("", "good", "bad", "review"), initial_value="")
-                self.note = gui.add_text("Episode note", initial_value="")
-                save_flag = gui.add_button("Save flag and note (beside the data)")
+            self._build_picker(server.gui)
+            self._build_playback(server.gui)
+            self._build_dataset_panel(server.gui, dataset)
+        self._thread = threading.Thread(target=self._play_loop, name="obeyed-rollout-play", daemon=True)
+        self._thread.start()
+        if dataset is not None:
+            self.open_dataset(Path(dataset))  # an unreadable dataset fails the studio's start with its reason
+        self.refresh()
+
+    # ------------------------------------------------------------------------------------------ widgets
+    # Each builder adds its widgets in the tab's top-to-bottom order (the browser tests find them by label
+    # and order), then wires their callbacks.
+    def _build_picker(self, gui: viser.GuiApi) -> None:
+        """The replay strip, "Back to live", the catalog filters, the episode picker and the layer choice."""
+        self.replay_md = gui.add_markdown("*Live stream in the camera views.*")
+        self.back = gui.add_button("Back to live", icon=viser.Icon.PLAYER_PLAY, disabled=True)
+        with gui.add_folder("Filters", expand_by_default=False):
+            self.f_outcome = gui.add_dropdown("Outcome", OUTCOMES, initial_value=ALL)
+            self.f_policy = gui.add_dropdown("Policy", (ALL,), initial_value=ALL)
+            self.f_scenario = gui.add_dropdown("Scenario", (ALL,), initial_value=ALL)
+        self.episode_dd = gui.add_dropdown("Episode", [NO_EPISODE], initial_value=NO_EPISODE)
+        refresh = gui.add_button("Refresh catalog", icon=viser.Icon.REFRESH)
+        self.meta_md = gui.add_markdown("*Pick an episode.*")
+        self.layer = gui.add_dropdown("Rollout layer", list(LAYER_LABELS.values()),
+                                      initial_value=LAYER_LABELS["selection"])
+
+        def _refresh(_e: viser.GuiEvent) -> None:
+            self.refresh()
+
+        refresh.on_click(_refresh)
+        for f in (self.f_outcome, self.f_policy, self.f_scenario):
+            f.on_update(_refresh)
+        self.back.on_click(lambda _e: self.leave_replay())
+        self.episode_dd.on_update(lambda _e: self._on_episode_chosen())
+        self.layer.on_update(lambda _e: self.show(int(self.slider.value)))
+
+    def _on_episode_chosen(self) -> None:
+        """Open the picked entry: a dataset episode (with its saved flag and note) or a recorded file."""
+        choice = self.episode_dd.value
+        if choice in (NO_EPISODE, CHOOSE):
+            return
+        try:
+            index = self._dataset_index(choice)
+            if index is not None:
+                self.open(Path(self.dataset.name), source=self.dataset.episode(index))
+                saved = self.dataset.sidecar.episode(index)
+                set_value(self.flag, saved["flag"])
+                set_value(self.note, saved["note"])
+            else:
+                self.open(self.episodes_dir / self._labels.get(choice, choice))
+        except Exception as ex:
+            self.meta_md.content = f"**Cannot open** `{choice}`: {type(ex).__name__}: {ex}"
+
+    def _build_playback(self, gui: viser.GuiApi) -> None:
+        """The plots' folder, the frame slider (the seek control), play / pause / step and the speed."""
+        self._plot_folder = gui.add_folder("Joint states and actions")
+        self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0, disabled=True,
+                                     hint="seek: the plots above show this frame's playhead")
+        self.controls = gui.add_button_group("Playback", ("<", "play", "pause", ">"))
+        self.speed = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x",
+                                      hint="times the recording's control rate")
+        self.time_md = gui.add_markdown("")
+
+        @self.slider.on_update
+        def _(_e: viser.GuiEvent) -> None:
+            if int(self.slider.value) != self._shown:  # playback draws before it moves the slider
+                self.show(int(self.slider.value))
+
+        @self.controls.on_click
+        def _(e: viser.GuiEvent) -> None:
+            v = e.target.value
+            if v == "play":
+                self._playing.set()
+            elif v == "pause":
+                self._playing.clear()
+            else:
+                self._playing.clear()
+                self.step(-1 if v == "<" else 1)
+
+    def _build_dataset_panel(self, gui: viser.GuiApi, dataset: Path | None) -> None:
+        """The "Your own data" folder: open a dataset by path, flag and note its episodes beside the data."""
+        with gui.add_folder("Your own data (LeRobot dataset / MCAP)", expand_by_default=dataset is not None):
+            self.dataset_path = gui.add_text("Dataset path", initial_value=str(dataset or ""))
+            open_ds = gui.add_button("Open dataset", icon=viser.Icon.FOLDER_OPEN)
+            self.flag = gui.add_dropdown("Episode flag", ("", "good", "bad", "review"), initial_value="")
+            self.note = gui.add_text("Episode note", initial_value="")
+            save_flag = gui.add_button("Save flag and note (beside the data)")
 
         @open_ds.on_click
         def _(_e: viser.GuiEvent) -> None:
@@ -205,61 +271,6 @@ class RolloutBrowser:
                 self.meta_md.content = "*Flags and notes are for dataset episodes: pick one first.*"
                 return
             self.dataset.sidecar.set_episode(index, flag=self.flag.value, note=self.note.value)
-
-        @refresh.on_click
-        def _(_e: viser.GuiEvent) -> None:
-            self.refresh()
-
-        def _refilter(_e: viser.GuiEvent) -> None:
-            self.refresh()
-
-        for f in (self.f_outcome, self.f_policy, self.f_scenario):
-            f.on_update(_refilter)
-
-        @back.on_click
-        def _(_e: viser.GuiEvent) -> None:
-            self.leave_replay()
-
-        @self.episode_dd.on_update
-        def _(e: viser.GuiEvent) -> None:
-            if self.episode_dd.value not in (NO_EPISODE, CHOOSE):
-                try:
-                    index = self._dataset_index(self.episode_dd.value)
-                    if index is not None:
-                        self.open(Path(self.dataset.name), source=self.dataset.episode(index))
-                        saved = self.dataset.sidecar.episode(index)
-                        set_value(self.flag, saved["flag"])
-                        set_value(self.note, saved["note"])
-                    else:
-                        self.open(self.episodes_dir / self._labels.get(self.episode_dd.value, self.episode_dd.value))
-                except Exception as ex:
-                    self.meta_md.content = f"**Cannot open** `{self.episode_dd.value}`: {type(ex).__name__}: {ex}"
-
-        @self.slider.on_update
-        def _(_e: viser.GuiEvent) -> None:
-            if int(self.slider.value) != self._shown:  # playback draws before it moves the slider
-                self.show(int(self.slider.value))
-
-        @self.layer.on_update
-        def _(_e: viser.GuiEvent) -> None:
-            self.show(int(self.slider.value))
-
-        @self.controls.on_click
-        def _(e: viser.GuiEvent) -> None:
-            v = e.target.value
-            if v == "play":
-                self._playing.set()
-            elif v == "pause":
-                self._playing.clear()
-            else:
-                self._playing.clear()
-                self.step(-1 if v == "<" else 1)
-
-        self._thread = threading.Thread(target=self._play_loop, name="obeyed-rollout-play", daemon=True)
-        self._thread.start()
-        if dataset is not None:
-            self.open_dataset(Path(dataset))  # an unreadable dataset fails the studio's start with its reason
-        self.refresh()
 
     # ------------------------------------------------------------------------------------------ datasets
     def open_dataset(self, path: Path) -> list[str]:

@@ -141,6 +141,29 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
 
         open_dataset(dataset)
     api_port = port + 1 if api_port is None else api_port
+    session, grounder = _start_session(vlm, policy, episodes_dir, size, scenario, max_steps)
+    server = _start_viewer(host, port)
+    shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
+    live, rollouts = _build_tabs(server, session, episodes_dir, dataset, eval_dir,
+                                 masks_url=f"http://{shown_host}:{api_port}/annotate")
+    state = _LateState(episodes_dir)
+    api, api_thread = _start_api(state, host, api_port, access, (replay_router(rollouts, f"http://{shown_host}:{port}"),))
+    studio = Studio(server=server, session=session, live=live, rollouts=rollouts, api=api,
+                    url=f"http://{shown_host}:{port}", api_url=f"http://{shown_host}:{api_port}",
+                    episodes_dir=episodes_dir, _api_thread=api_thread)
+    state.studio = studio
+    _print_urls(studio, grounder)
+    announce(access, host, api_port, "the studio API", generated=token_generated)
+    if not is_loopback(host):
+        print(f"WARNING: the viser UI on {host}:{port} has no access control (--insecure)", file=sys.stderr)
+    if block:
+        studio.wait()
+    return studio
+
+
+def _start_session(vlm: str, policy: str, episodes_dir: Path, size: tuple[int, int],
+                   scenario: ScenarioChoice | None, max_steps: int | None) -> tuple[LiveSession, PerceptionGrounder]:
+    """The sim world, its grounder and the live session, started on `scenario` (its control loop runs)."""
     world = SimWorld(WorldConfig(width=int(size[0]), height=int(size[1])))
     # Cross-view by geometry, not the paper's VLM matcher: it lifts the base selection with depth into the
     # wrist camera every cycle, so the held target stays selected through the grasp and the wrist view costs
@@ -150,7 +173,11 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     session = LiveSession(world, grounder, episodes_dir=episodes_dir, policy=policy,
                           max_steps=DEFAULT_MAX_STEPS if max_steps is None else max_steps)
     session.start(scenario or DEFAULT_SCENARIO)
+    return session, grounder
 
+
+def _start_viewer(host: str, port: int) -> viser.ViserServer:
+    """The viser server, themed, with the panel docked right and the 3D camera on the workspace."""
     server = viser.ViserServer(host=host, port=port, label="OBEYED Studio", verbose=False)
     server.gui.configure_theme(control_width="large", show_share_button=False, brand_color=(40, 90, 200))
     server.gui.main_panel.dock_right()
@@ -158,7 +185,13 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     # From the front right: the arm, the workspace and the bin in view, the base camera behind the robot.
     server.initial_camera.position = (1.55, -1.15, 1.0)
     server.initial_camera.look_at = (0.4, 0.08, 0.15)
-    urdf = write_robot_assets(world.config.assets_dir or default_assets_dir())
+    return server
+
+
+def _build_tabs(server: viser.ViserServer, session: LiveSession, episodes_dir: Path, dataset: Path | None,
+                eval_dir: Path | None, *, masks_url: str) -> tuple[LiveView, RolloutBrowser]:
+    """The 3D robot and the Live, Rollouts, Evaluation and Masks tabs, in that order."""
+    urdf = write_robot_assets(session.world.config.assets_dir or default_assets_dir())
     scene = Scene3D(server, urdf)
     tabs = server.gui.add_tab_group()
     live = LiveView(server, session, scene, tabs)
@@ -166,25 +199,16 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
     EvaluationTab(server, default_eval_dir(episodes_dir) if eval_dir is None else Path(eval_dir), tabs,
                   open_episode=lambda path, frame: open_in_rollouts(rollouts, path, frame))
-    shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
     with tabs.add_tab("Masks", viser.Icon.BRUSH):
         server.gui.add_markdown(
             f"Correct segmentation masks of recorded episodes and export training data on the "
-            f"[mask-correction page](http://{shown_host}:{api_port}/annotate) (opens in a new tab).")
+            f"[mask-correction page]({masks_url}) (opens in a new tab).")
+    return live, rollouts
 
-    state = _LateState(episodes_dir)
-    api, api_thread = _start_api(state, host, api_port, access, (replay_router(rollouts, f"http://{shown_host}:{port}"),))
-    studio = Studio(server=server, session=session, live=live, rollouts=rollouts, api=api,
-                    url=f"http://{shown_host}:{port}", api_url=f"http://{shown_host}:{api_port}",
-                    episodes_dir=episodes_dir, _api_thread=api_thread)
-    state.studio = studio
-    print(f"OBEYED Studio: {studio.url}  (VLM: {grounder.vlm_label}; policy: {session.status.policy})")
+
+def _print_urls(studio: Studio, grounder: PerceptionGrounder) -> None:
+    """Where the operator finds each part of the running studio (the start-up lines of `obeyed studio`)."""
+    print(f"OBEYED Studio: {studio.url}  (VLM: {grounder.vlm_label}; policy: {studio.session.status.policy})")
     print(f"  masks: {studio.api_url}/annotate")
     print(f"  API: {studio.api_url}/api/status  {studio.api_url}/api/episodes  {studio.api_url}/healthz")
-    print(f"  episodes: {episodes_dir.resolve()}")
-    announce(access, host, api_port, "the studio API", generated=token_generated)
-    if not is_loopback(host):
-        print(f"WARNING: the viser UI on {host}:{port} has no access control (--insecure)", file=sys.stderr)
-    if block:
-        studio.wait()
-    return studio
+    print(f"  episodes: {studio.episodes_dir.resolve()}")

@@ -19,6 +19,7 @@ what every part passes on. The report is a module of its own.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing
 import os
 import platform
@@ -294,7 +295,7 @@ def run_job(world: Any, job: Job, cfg: PaperConfig, out: Path, cache: dict) -> d
     result = {"schema": SCHEMA, "config_hash": job.hash, "cell": job.cell.to_dict(), "cell_id": job.cell.slug,
               "episode": job.episode, "seed": job.seed, "scenario": sc.to_dict(), **outcome,
               "recording": str(job.recording.relative_to(out)), "wall_s": time.perf_counter() - t0,
-              "settings": cfg.settings()}
+              "settings": cfg.settings(), "versions": versions()}
     atomic.write_json(job.result, result)
     return result
 
@@ -505,7 +506,10 @@ def collect(cfg: PaperConfig) -> list[dict]:
     return out
 
 
+@functools.cache
 def versions() -> dict[str, str]:
+    """Package versions and the git commit of the code this process loaded: read once, at the first call (a
+    run's start), so a checkout during a run that takes hours does not relabel the results."""
     found = {}
     for name in KEY_PACKAGES:
         with contextlib.suppress(PackageNotFoundError):

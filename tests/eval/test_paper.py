@@ -173,6 +173,27 @@ def test_bad_policy_is_one_error_line(tmp_path: Path, capsys) -> None:  # noqa: 
 
 # --- a tiny real run: resumable, recorded, results.json, report -------------------------------------------
 @pytest.mark.sim
+def test_results_record_the_commit_the_run_started_on_not_the_one_checked_out_later(monkeypatch) -> None:  # noqa: ANN001
+    """A run takes hours and results.json is rewritten throughout it: a `git checkout` meanwhile must not make
+    it claim a commit whose code never ran (seen: a run started on one commit reported the next one)."""
+    import subprocess
+
+    heads = iter(["aaaaaaa", "bbbbbbb", "ccccccc"])
+
+    def fake_run(cmd, **kw):  # noqa: ANN001, ANN003, ANN202
+        if cmd[:2] == ["git", "rev-parse"]:
+            return subprocess.CompletedProcess(cmd, 0, stdout=next(heads) + "\n", stderr="")
+        raise AssertionError(cmd)
+
+    paper.versions.cache_clear()
+    monkeypatch.setattr(paper.subprocess, "run", fake_run)
+    try:
+        assert paper.versions()["git"] == "aaaaaaa"
+        assert paper.versions()["git"] == "aaaaaaa"  # HEAD moved to bbbbbbb: the loaded code did not
+    finally:
+        paper.versions.cache_clear()
+
+
 def test_tiny_run_resumes_records_and_reports(sim_world, tmp_path: Path) -> None:  # noqa: ANN001
     from obeyed_core.record.catalog import summarize_episode
 
@@ -195,6 +216,7 @@ def test_tiny_run_resumes_records_and_reports(sim_world, tmp_path: Path) -> None
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["schema"] == paper.SCHEMA and doc["planned_episodes"] == 6 and len(doc["episodes"]) == 6
     assert doc["machine"]["cpu_count"] >= 1 and "numpy" in doc["versions"] and "platform" in doc["machine"]
+    assert all(e["versions"] == paper.versions() for e in doc["episodes"])  # each episode: the code that ran it
     assert "base_seed + i" in doc["seed_scheme"] and doc["vlm_label"] == "sim oracle"
     for e in doc["episodes"]:
         assert {"seed", "success", "abstained", "reason", "steps", "config_hash", "recording", "runtime",

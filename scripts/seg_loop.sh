@@ -11,13 +11,14 @@
 #                  (random init) at $IMGSZ px, batch 8 with a step per batch, AdamW lr0 0.002, images cached in
 #                  RAM, the paper's augmentation, a $HOURS h time budget (ultralytics fits the epochs to it).
 # record_heldout : the held-out sets $HELD_OUT: seen = other seeds (9000..) of the seen objects at k=4,
-#                  unseen = the UNSEEN objects (9100..), background = shifted backgrounds (9200..).
+#                  seen2 = a second draw of them (9050..), unseen = the UNSEEN objects (9100..),
+#                  background = the two backgrounds training never saw, backdrop (9200..) and papers (9210..).
 # eval           : `obeyed eval segmentation --episodes-dir` (pycocotools COCO mask AP, per view, class-agnostic
 #                  and per class) on each held-out set, every $EVAL_EVERY-th frame: sim and tabletop
-#                  (eval_ref), then yolo:best.pt (eval_yolo).
+#                  (eval_ref), then the trained model (eval_yolo): $WEIGHTS.pt, tagged yolo-$WEIGHTS.
 # ground         : `eval grounding` and `sim demo --policy grounded-geometric` at k = 4 (seeds 7000..),
 #                  $EPISODES_K4 episodes each, with sim and tabletop (ground_ref = ground_sim ground_tabletop)
-#                  and yolo:best.pt (ground_yolo).
+#                  and the trained model (ground_yolo).
 # plot           : the training curve docs/seg_loop_curve.png from ultralytics' results.csv.
 # table          : the markdown tables of the README from the JSON lines above.
 #
@@ -38,6 +39,11 @@ PY=(nice -n "$NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli)
 SIM=(--size 320x240 --max-steps 40 --no-ground)
 mkdir -p "$OUT/logs"
 BEST=$OUT/runs/cpu/weights/best.pt
+# Which checkpoint is deployed: `last` (the end of the learning-rate schedule) by default. ultralytics' best.pt
+# is chosen on the export's val split, which here is one episode (40 images): on the held-out seen scenes the
+# checkpoint it chose had lost the wrist view's gripper (robot_arm AP50 0.04 against 0.80 for last.pt).
+WEIGHTS=${WEIGHTS:-last}
+YOLO=yolo:$OUT/runs/cpu/weights/$WEIGHTS.pt
 
 record() {  # name scenario k background seed episodes
   local dir=$OUT/episodes/$1
@@ -57,9 +63,11 @@ stage_record_heldout() {  # other seeds of the SEEN objects; UNSEEN objects; shi
   for s in $HELD_OUT; do
     case $s in
       seen) record heldout-seen distractors 4 none 9000 3 ;;
+      seen2) record heldout-seen2 distractors 4 none 9050 3 ;;
       unseen) record heldout-unseen unseen 4 none 9100 2 ;;
-      background) record heldout-background background 0 none 9200 2 ;;
-      *) echo "seg_loop: unknown held-out set $s (seen, unseen, background)" >&2; exit 2 ;;
+      background) record heldout-background background 0 backdrop 9200 2
+                  record heldout-background background 0 papers 9210 2 ;;
+      *) echo "seg_loop: unknown held-out set $s (seen, seen2, unseen, background)" >&2; exit 2 ;;
     esac
   done
 }
@@ -93,7 +101,7 @@ eval_one() {  # held-out set, segmenter, tag: `obeyed eval segmentation` (pycoco
 }
 
 stage_eval_ref() { for s in $HELD_OUT; do eval_one "$s" sim sim & eval_one "$s" tabletop tabletop; wait; done; }
-stage_eval_yolo() { for s in $HELD_OUT; do eval_one "$s" "yolo:$BEST" yolo; done; }
+stage_eval_yolo() { for s in $HELD_OUT; do eval_one "$s" "$YOLO" "yolo-$WEIGHTS"; done; }
 stage_eval() { stage_eval_ref; stage_eval_yolo; }
 
 ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at k = 4, side by side
@@ -110,7 +118,7 @@ ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at
 stage_ground_sim() { ground_one sim sim; }
 stage_ground_tabletop() { ground_one tabletop tabletop; }
 stage_ground_ref() { stage_ground_sim; stage_ground_tabletop; }
-stage_ground_yolo() { ground_one "yolo:$BEST" yolo; }
+stage_ground_yolo() { ground_one "$YOLO" "yolo-$WEIGHTS"; }
 stage_ground() { stage_ground_ref; stage_ground_yolo; }
 
 stage_plot() {

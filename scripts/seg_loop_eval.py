@@ -17,7 +17,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-SEGMENTERS = ("sim", "tabletop", "yolo")
+SEGMENTERS = ("sim", "tabletop", "yolo")  # a tag is one of these, then optionally "-" and which weights
+
+
+def _tag_order(tag: str) -> tuple[int, str]:
+    return SEGMENTERS.index(tag.split("-")[0]), tag
+
+
+def _tags(out: Path, prefix: str) -> list[str]:
+    """The segmenter tags that have a `<prefix>-<tag>.json` under out, in table order."""
+    found = {p.stem.split("-", 1)[1] for p in out.glob(f"{prefix}-*.json")}
+    return sorted((t for t in found if t.split("-")[0] in SEGMENTERS), key=_tag_order)
 
 
 def _load(path: Path) -> dict[str, Any] | None:
@@ -53,8 +63,8 @@ def seg_table(out: Path) -> list[str]:
             "| AP base / wrist | AP50 object base / wrist | ms/frame base |",
             "|---|---|---|---|---|---|---|---|---|"]
     for path in sorted(out.glob("eval-*-*.json"), key=lambda p: (p.stem.split("-")[1],
-                                                                 SEGMENTERS.index(p.stem.split("-")[2]))):
-        _, held_out, seg = path.stem.split("-")
+                                                                 _tag_order(p.stem.split("-", 2)[2]))):
+        _, held_out, seg = path.stem.split("-", 2)
         s = _load(path)
         if s is None:
             continue
@@ -71,7 +81,7 @@ def ground_table(out: Path) -> list[str]:
     rows = ["| segmenter | base target accuracy | base target IoU (median) | wrist target IoU (median) "
             "| wrist frames IoU >= 0.8 | grounded-geometric successes |",
             "|---|---|---|---|---|---|"]
-    for seg in SEGMENTERS:
+    for seg in sorted(set(_tags(out, "ground")) | set(_tags(out, "demo")), key=_tag_order):
         g, d = _load(out / f"ground-{seg}.json"), _load(out / f"demo-{seg}.json")
         if g is None and d is None:
             continue

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -48,6 +47,14 @@ V30_DATA = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 V30_VIDEO = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 CHUNKS_SIZE = 1000
 PROVENANCE = "meta/obeyed_grounding.json"
+
+
+def video_path(key: str, episode: int, v3: bool) -> str:
+    """Where stream `key` holds `episode`'s frames, relative to the dataset root: v2.1 one file per episode
+    in the episode's chunk (episode // CHUNKS_SIZE), v3.0 one file shared by every episode."""
+    if v3:
+        return V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0)
+    return V21_VIDEO.format(episode_chunk=episode // CHUNKS_SIZE, video_key=key, episode_index=episode)
 
 
 def check_output(src: Path, out: Path, overwrite: bool) -> None:
@@ -193,10 +200,9 @@ def _write(ds: LeRobotDataset, grounded: dict[int, Path], tmp: Path, version: st
         videos.close_all()
     finally:
         videos.abandon()
-    first_video = {k: (tmp / (V30_VIDEO.format(video_key=k, chunk_index=0, file_index=0) if v3 else
-                              V21_VIDEO.format(episode_chunk=0, video_key=k,
-                                               episode_index=folder.episodes[0].index))) for k in streams}
-    features = _features(folder.features, streams, videos.shapes, {k: video_info(p) for k, p in first_video.items()})
+    first = folder.episodes[0].index
+    infos = {k: video_info(tmp / video_path(k, first, v3)) for k in streams}
+    features = _features(folder.features, streams, videos.shapes, infos)
     _write_meta(ds, tmp, version, features, tasks, ep_rows, ep_stats, tables, frames_so_far, fps, len(streams))
     return {"episodes": len(ep_rows), "frames": frames_so_far, "tasks": len(tasks)}
 
@@ -221,9 +227,8 @@ class _Videos:
             raise DatasetError(f"episode {episode} frame {i}: {key} is {img.shape}, earlier "
                                f"frames {self.shapes[key]} (one LeRobot dataset has one shape per key)")
         if key not in self.writers:
-            rel = (V30_VIDEO.format(video_key=key, chunk_index=0, file_index=0) if self.v3 else
-                   V21_VIDEO.format(episode_chunk=episode // CHUNKS_SIZE, video_key=key, episode_index=episode))
-            self.writers[key] = VideoWriter(self.tmp / rel, self.encoder, self.fps, img.shape[0], img.shape[1])
+            self.writers[key] = VideoWriter(self.tmp / video_path(key, episode, self.v3), self.encoder, self.fps,
+                                            img.shape[0], img.shape[1])
         self.writers[key].add(img)
 
     def close_all(self) -> None:
@@ -347,7 +352,9 @@ def _write_meta(ds: LeRobotDataset, tmp: Path, version: str, features: dict[str,
     meta = tmp / "meta"
     meta.mkdir(parents=True, exist_ok=True)
     if version == "v2.1":
-        info = {**base, "total_videos": n * n_streams, "total_chunks": math.ceil(n / CHUNKS_SIZE),
+        # chunk folders chunk-000 .. the last episode's, however the source numbered its episodes
+        chunks = max(r["episode_index"] for r in ep_rows) // CHUNKS_SIZE + 1
+        info = {**base, "total_videos": n * n_streams, "total_chunks": chunks,
                 "chunks_size": CHUNKS_SIZE, "fps": fps, "splits": {"train": f"0:{n}"}, "data_path": V21_DATA,
                 "video_path": V21_VIDEO, "features": features}
         _jsonl(meta / "tasks.jsonl", [{"task_index": i, "task": t} for i, t in enumerate(tasks)])

@@ -85,19 +85,22 @@ def _table(e: int, n: int, first: int, task_index: int) -> pa.Table:
     })  # fmt: skip
 
 
-def write_v21(root: Path, episodes: list[tuple[int, str]]) -> Path:
+def write_v21(root: Path, episodes: list[tuple[int, str]], first: int = 0) -> Path:
+    """Episode indices start at `first`; episode e lies in chunk e // 1000 (lerobot's chunks_size)."""
     tasks = list(dict.fromkeys(t for _, t in episodes))
     index = 0
-    for e, (n, task) in enumerate(episodes):
-        path = root / f"data/chunk-000/episode_{e:06d}.parquet"
+    indices = range(first, first + len(episodes))
+    for e, (n, task) in zip(indices, episodes, strict=True):
+        path = root / f"data/chunk-{e // 1000:03d}/episode_{e:06d}.parquet"
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(_table(e, n, index, tasks.index(task)), path)
         for cam in CAMERAS:
-            _encode(root / f"videos/chunk-000/{cam}/episode_{e:06d}.mp4", [frame_image(cam, e, i) for i in range(n)])
+            _encode(root / f"videos/chunk-{e // 1000:03d}/{cam}/episode_{e:06d}.mp4",
+                    [frame_image(cam, e, i) for i in range(n)])
         index += n
     info = {"codebase_version": "v2.1", "robot_type": "test_arm", "total_episodes": len(episodes),
-            "total_frames": index, "total_tasks": len(tasks), "total_videos": 2 * len(episodes), "total_chunks": 1,
-            "chunks_size": 1000, "fps": FPS, "splits": {"train": f"0:{len(episodes)}"},
+            "total_frames": index, "total_tasks": len(tasks), "total_videos": 2 * len(episodes),
+            "total_chunks": indices[-1] // 1000 + 1, "chunks_size": 1000, "fps": FPS, "splits": {"train": f"0:{len(episodes)}"},
             "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
             "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
             "features": _features()}
@@ -106,7 +109,8 @@ def write_v21(root: Path, episodes: list[tuple[int, str]]) -> Path:
     (root / "meta/tasks.jsonl").write_text("".join(json.dumps({"task_index": i, "task": t}) + "\n"
                                                    for i, t in enumerate(tasks)))
     (root / "meta/episodes.jsonl").write_text("".join(
-        json.dumps({"episode_index": e, "tasks": [t], "length": n}) + "\n" for e, (n, t) in enumerate(episodes)))
+        json.dumps({"episode_index": e, "tasks": [t], "length": n}) + "\n"
+        for e, (n, t) in zip(indices, episodes, strict=True)))
     return root
 
 
@@ -148,8 +152,13 @@ EPISODES = [(6, "pick up the red cube"), (4, "put the cube in the bowl"), (5, "p
 
 @pytest.fixture
 def make_dataset(tmp_path: Path) -> Callable[..., Path]:
-    def make(version: str, episodes: list[tuple[int, str]] = EPISODES, name: str | None = None) -> Path:
+    def make(version: str, episodes: list[tuple[int, str]] = EPISODES, name: str | None = None,
+             first: int = 0) -> Path:
+        """`first`: the first episode's index (v2.1 only; >= 1000 puts it in chunk-001)."""
         root = tmp_path / (name or f"ds_{version}")
-        return (write_v21 if version == "v2.1" else write_v30)(root, episodes)
+        if version == "v2.1":
+            return write_v21(root, episodes, first)
+        assert first == 0, "the v3.0 builder numbers episodes from 0"
+        return write_v30(root, episodes)
 
     return make

@@ -247,8 +247,7 @@ class CameraViews:
                     cv.panels[0].set_width(p.region_w)
                 cv.placed = p
                 for view, handle in cv.images.items():
-                    with contextlib.suppress(Exception):  # a browser closing mid-update
-                        handle.image = fit_box(self._last[view], *self._box(p.view_w))
+                    self._send(handle, self._last[view], p.view_w, {})
                 return
             self._rebuild(cv, p)
 
@@ -288,6 +287,17 @@ class CameraViews:
             self.set_layout(cv, cv.layout, focus=e.target.value)
 
     # ------------------------------------------------------------------------------------------ frames
+    def _send(self, handle: viser.GuiImageHandle, img: np.ndarray, view_w: int,
+              resized: dict[int, np.ndarray]) -> None:
+        """Show `img` in one browser's view image at that view's width `view_w` (fitted to its box).
+
+        `resized` maps a width to `img` fitted to it: the browsers one frame goes to share it, so the frame
+        is resized once per width, not once per browser."""
+        if view_w not in resized:
+            resized[view_w] = fit_box(img, *self._box(view_w))
+        with contextlib.suppress(Exception):  # a browser closing mid-update
+            handle.image = resized[view_w]
+
     def push(self, frames: dict[View, np.ndarray], *, replay: str | None = None) -> bool:
         """Show `frames` (view -> image at camera resolution) in every browser; False when dropped (a live
         frame while an episode replays)."""
@@ -302,13 +312,8 @@ class CameraViews:
                 resized: dict[int, np.ndarray] = {}
                 for cv in clients:
                     h = cv.images.get(view)
-                    if h is None or cv.placed is None:
-                        continue
-                    w = cv.placed.view_w
-                    if w not in resized:
-                        resized[w] = fit_box(img, *self._box(w))
-                    with contextlib.suppress(Exception):  # a browser closing mid-update
-                        h.image = resized[w]
+                    if h is not None and cv.placed is not None:
+                        self._send(h, img, cv.placed.view_w, resized)
                 self.frames_sent[view] += 1
         return True
 

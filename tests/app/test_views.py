@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.rollouts import resolve_episode, with_playhead
-from app.views import CameraViews, ClientViews, Placement, fit_box, placement
+from app.views import CameraViews, ClientViews, Placement, fit_box, placement, replay_banner
 
 ASPECT = 290 / 360  # a 360 x 270 camera image with one caption strip
 
@@ -83,3 +83,69 @@ def test_a_lower_canvas_resolution_is_not_a_smaller_window() -> None:
     assert CameraViews._window_of(None, cv) == (2018, 800)  # type: ignore[arg-type]
     client.camera = type("Narrow", (), {"image_width": 900, "image_height": 800})()  # type: ignore[misc]
     assert CameraViews._window_of(None, cv) == (900 + 300 + 438, 800)  # type: ignore[arg-type]
+
+
+class _Server:
+    def on_client_connect(self, _f: object) -> None: ...
+    def on_client_disconnect(self, _f: object) -> None: ...
+
+
+class _Image:
+    """A GUI image handle: every frame sent to it."""
+
+    def __init__(self) -> None:
+        self.sent: list[np.ndarray] = []
+
+    @property
+    def image(self) -> np.ndarray:
+        return self.sent[-1]
+
+    @image.setter
+    def image(self, img: np.ndarray) -> None:
+        self.sent.append(img)
+
+
+class _Panel:
+    width = 0
+
+    def set_width(self, w: int) -> None:
+        self.width = w
+
+
+def _browser(views: CameraViews, client_id: int, window: tuple[int, int]) -> ClientViews:
+    """A browser already showing both views in the default layout at `window`."""
+    client = type("C", (), {"client_id": client_id, "camera": _Camera()})()
+    cv = ClientViews(client, window=window, panels=[_Panel()], images={"base": _Image(), "wrist": _Image()})  # type: ignore[arg-type,dict-item,list-item]
+    cv.placed = placement(cv.layout, cv.focus, window, views.aspect)
+    views._clients[client_id] = cv
+    return cv
+
+
+def test_frames_and_in_place_resizes_reach_each_browser_at_its_own_size() -> None:
+    """A pushed frame goes to each browser fitted to its view width; a window change re-sends the view's last
+    frame at the new width, without rebuilding the panel; a replayed frame carries its banner."""
+    rng = np.random.default_rng(0)
+    views = CameraViews(_Server(), np.zeros((270, 360, 3), np.uint8))  # type: ignore[arg-type]
+    small, large = _browser(views, 1, (1280, 800)), _browser(views, 2, (1920, 1080))
+    base = rng.integers(0, 255, (270, 360, 3), np.uint8)
+    assert views.push({"base": base}) and views.frames_sent == {"base": 1, "wrist": 0}
+    for cv in (small, large):
+        assert cv.placed is not None
+        w = cv.placed.view_w
+        np.testing.assert_array_equal(cv.images["base"].image, fit_box(base, w, round(w * views.aspect)))
+        assert cv.images["wrist"].sent == []  # type: ignore[attr-defined]
+    assert small.placed is not None and large.placed is not None and small.placed.view_w < large.placed.view_w
+
+    images = dict(small.images)
+    small.window = (1600, 1000)
+    views._apply(small)
+    p = placement(small.layout, small.focus, small.window, views.aspect)
+    assert small.placed == p and small.images == images and small.panels[0].width == p.region_w  # type: ignore[attr-defined]
+    box = (p.view_w, round(p.view_w * views.aspect))
+    np.testing.assert_array_equal(small.images["base"].image, fit_box(base, *box))
+    np.testing.assert_array_equal(small.images["wrist"].image, fit_box(np.zeros((270, 360, 3), np.uint8), *box))
+
+    views.enter_replay("ep1")
+    assert not views.push({"base": base})  # a live frame during a replay is dropped
+    assert views.push({"wrist": base}, replay="ep1")
+    np.testing.assert_array_equal(small.images["wrist"].image, fit_box(replay_banner(base, "REPLAY: ep1"), *box))

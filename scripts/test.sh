@@ -9,4 +9,4 @@ echo "[test] ruff check"
 echo "[test] mypy (obeyed_core, app; config in pyproject.toml)"
 .venv/bin/mypy
 echo "[test] pytest"
-exec .venv/bin/pytest --timeout=900 -p no:cacheprovider "$@"
+exec .venv/bin/pytest --timeout=900 -p no:cacheprovider --durations=25 "$@"

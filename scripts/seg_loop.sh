@@ -87,11 +87,11 @@ stage_train() {
     2>>"$OUT/logs/train.log" | tail -1 | tee "$OUT/train.json"
 }
 
-json_of() {  # out log cmd...: the command's last stdout line (its JSON) into out, atomically; skip if done
-  local out=$1 log=$2
+json_of() {  # out log cmd...: the command's last stdout line (its JSON) into out, atomically; skip if done.
+  local out=$1 log=$2  # the log keeps all of its output, stdout too (sim demo's per-episode lines and reasons)
   shift 2
   [ -s "$out" ] && return
-  "$@" 2>>"$log" | tail -n 1 >"$out.tmp"
+  "$@" 2>>"$log" | tee -a "$log" | tail -n 1 >"$out.tmp"
   [ -s "$out.tmp" ] && mv "$out.tmp" "$out"
 }
 

@@ -3,6 +3,10 @@
 The studio runs the scripted expert; a MutationObserver on each live <img> counts `src` changes on the
 browser's clock (a new src = a new sim frame: viser does not resend identical images). Several windows
 are measured and their median reported, beside the studio-side rates from /api/status.
+
+`scene_rate` picks the "3D view rate" for the run: on a GPU-less page each 3D update makes the browser
+redraw the 3D canvas in software, and camera frames arriving meanwhile are merged (the page shows only the
+newest), so the camera rate depends on it; measuring with and without 3D updates shows what they cost.
 """
 
 from __future__ import annotations
@@ -24,13 +28,21 @@ def _api(url: str) -> dict:
         return json.loads(r.read())
 
 
-def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0) -> dict:
+def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0,
+                 scene_rate: str | None = None) -> dict:
+    from app.gui_values import set_value
+    from app.live import DEFAULT_SCENE_RATE, SCENE_RATES
     from app.studio import run_studio
+
+    scene_rate = DEFAULT_SCENE_RATE if scene_rate is None else scene_rate
+    if scene_rate not in SCENE_RATES:
+        raise ValueError(f"unknown 3D view rate {scene_rate!r}; expected one of {tuple(SCENE_RATES)}")
 
     with tempfile.TemporaryDirectory(prefix="obeyed-bench-") as tmp:
         studio = run_studio(host="127.0.0.1", port=free_port(), api_port=free_port(), size=size,
                             episodes_dir=Path(tmp) / "episodes", block=False)
         try:
+            set_value(studio.live.scene_rate, scene_rate)
             with chromium_context() as ctx:
                 pg = ctx.new_page()
                 pg.goto(studio.url)
@@ -56,13 +68,15 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
             studio.stop()
     return {"base_hz": float(np.median(rates["base"])), "wrist_hz": float(np.median(rates["wrist"])),
             "windows": {k: [round(x, 2) for x in v] for k, v in rates.items()},
-            "studio_side_hz": server[-1] if server else {}, "size": f"{size[0]}x{size[1]}", "seconds": seconds}
+            "studio_side_hz": server[-1] if server else {}, "size": f"{size[0]}x{size[1]}", "seconds": seconds,
+            "scene_rate": scene_rate}
 
 
 def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
     from rich.table import Table
 
-    t = Table(title=f"studio live stream in headless Chromium ({res['size']} cameras, expert running)")
+    t = Table(title=f"studio live stream in headless Chromium ({res['size']} cameras, expert running, "
+                    f"3D view rate {res['scene_rate']})")
     for col in ("view", "median Hz", "windows (Hz)", "target", "ratio"):
         t.add_column(col, justify="right")
     for v in ("base", "wrist"):

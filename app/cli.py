@@ -53,9 +53,10 @@ def _generated(args: argparse.Namespace) -> bool:
 def cmd_bench_studio(args: argparse.Namespace) -> int:
     from app.bench import bench_studio, print_studio_table
 
-    res = bench_studio(size=common.parse_size(args.size), windows=args.windows, seconds=args.seconds)
+    res = bench_studio(size=common.parse_size(args.size), windows=args.windows, seconds=args.seconds,
+                       scene_rate=args.scene_rate)
     print_studio_table(res, common.stderr_console())
-    common.json_line({k: res[k] for k in ("base_hz", "wrist_hz", "studio_side_hz", "size")})
+    common.json_line({k: res[k] for k in ("base_hz", "wrist_hz", "studio_side_hz", "size", "scene_rate")})
     return 0
 
 
@@ -113,6 +114,9 @@ def register(commands: Commands) -> None:
     p.add_argument("--size", default="360x270")
     p.add_argument("--windows", type=int, default=3)
     p.add_argument("--seconds", type=float, default=5.0)
+    p.add_argument("--scene-rate", default=None, metavar="RATE",
+                   help='the "3D view rate" during the run: "10 Hz", "5 Hz", "2 Hz", "1 Hz" (the studio\'s '
+                        'default) or "off"')
 
     p = commands.add("grounding", cmd_serve_grounding, group="serve",
                      help="the grounding module as an HTTP service (OpenAPI at /docs)")

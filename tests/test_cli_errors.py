@@ -87,6 +87,7 @@ BAD = [
     "bench grounding --size abc",
     "bench grounding --cycles 0",
     "bench studio --size abc",
+    "bench studio --scene-rate 3hz",
     # the command tree itself
     "nosuch",
     "",

@@ -7,6 +7,9 @@
 #                  tablecloth (seeds 1000..), k = 4 plain (1200..), k = 7 on a tablecloth (1500..), three each,
 #                  three recorders at a time.
 # export         : `obeyed export seg --format yolo`, every 2nd frame, both views; train / val split by episode.
+# record_full    : 6 whole pick-and-place demos (150 steps: grasp, lift, release) into the same training folder;
+# export_full    : all of them, every 3rd frame; finetune: the cpu run's last.pt trained on it ($FT_HOURS h, runs/ft;
+#                  deploy it with RUN=ft).
 # train          : `obeyed train seg` on CPU under nice $TRAIN_NICE: YOLO11n-seg from the architecture file
 #                  (random init) at $IMGSZ px, batch 8 with a step per batch, AdamW lr0 0.002, images cached in
 #                  RAM, the paper's augmentation, a $HOURS h time budget (ultralytics fits the epochs to it).
@@ -36,26 +39,36 @@ export PYTHONPATH=$PWD
 NICE=${NICE:-10}          # the machine is shared: every step runs under nice (training: $TRAIN_NICE)
 TRAIN_NICE=${TRAIN_NICE:-5}
 PY=(nice -n "$NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli)
-SIM=(--size 320x240 --max-steps 40 --no-ground)
+SIM=(--size 320x240 --no-ground)
 mkdir -p "$OUT/logs"
 BEST=$OUT/runs/cpu/weights/best.pt
 # Which checkpoint is deployed: `last` (the end of the learning-rate schedule) by default. ultralytics' best.pt
 # is chosen on the export's val split, which here is one episode (40 images): on the held-out seen scenes the
 # checkpoint it chose had lost the wrist view's gripper (robot_arm AP50 0.04 against 0.80 for last.pt).
 WEIGHTS=${WEIGHTS:-last}
-YOLO=yolo:$OUT/runs/cpu/weights/$WEIGHTS.pt
+RUN=${RUN:-cpu}           # which training run is deployed: cpu (train) or ft (finetune)
+YOLO=yolo:$OUT/runs/$RUN/weights/$WEIGHTS.pt
+TAG=yolo-$([ "$RUN" = cpu ] || echo "$RUN-")$WEIGHTS
+FT_HOURS=${FT_HOURS:-0.5}
 
-record() {  # name scenario k background seed episodes
+record() {  # name scenario k background seed episodes [max steps, default 40: the approach only]
   local dir=$OUT/episodes/$1
   if ls "$dir"/"$2"-k"$3"-s"$5"-*.mcap >/dev/null 2>&1; then return; fi  # a left-over .part is redone
   "${PY[@]}" sim demo --scenario "$2" --k "$3" --background "$4" --seed "$5" --episodes "$6" "${SIM[@]}" \
-    --record "$dir" >>"$OUT/logs/record.log" 2>&1
+    --max-steps "${7:-40}" --record "$dir" >>"$OUT/logs/record.log" 2>&1
 }
 
 stage_record() {  # three recorders at a time: each pays ~2 min of start-up on this machine, then ~70 s/episode
   record train distractors 0 tablecloth 1000 3 &
   record train distractors 4 none 1200 3 &
   record train distractors 7 tablecloth 1500 3 &
+  wait
+}
+
+stage_record_full() {  # whole pick-and-place demos, so the wrist view's grasp, lift and release are in the data
+  record train distractors 0 tablecloth 1100 2 150 &
+  record train distractors 4 none 1300 2 150 &
+  record train distractors 7 tablecloth 1600 2 150 &
   wait
 }
 
@@ -75,6 +88,19 @@ stage_record_heldout() {  # other seeds of the SEEN objects; UNSEEN objects; shi
 stage_export() {
   [ -f "$OUT/export/train/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
     --out "$OUT/export/train" --format yolo --every-n 2 --val-fraction 0.12 --seed 0 | tail -1
+}
+
+stage_export_full() {  # every episode in episodes/train (the approach-only ones and the whole demos)
+  [ -f "$OUT/export/full/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
+    --out "$OUT/export/full" --format yolo --every-n 3 --val-fraction 0.12 --seed 0 | tail -1
+}
+
+stage_finetune() {  # the cpu run's last.pt, trained on for $FT_HOURS h on the full export
+  [ -f "$OUT/runs/ft/weights/last.pt" ] && return
+  nice -n "$TRAIN_NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli train seg --data "$OUT/export/full" \
+    --model "$OUT/runs/cpu/weights/last.pt" --device cpu --imgsz "$IMGSZ" --batch 8 --nbs 8 --lr0 0.001 \
+    --cache ram --workers 2 --patience 0 --epochs 100 --hours "$FT_HOURS" --project "$OUT/runs" --name ft \
+    2>>"$OUT/logs/finetune.log" | tail -1 | tee "$OUT/finetune.json"
 }
 
 stage_train() {
@@ -101,7 +127,7 @@ eval_one() {  # held-out set, segmenter, tag: `obeyed eval segmentation` (pycoco
 }
 
 stage_eval_ref() { for s in $HELD_OUT; do eval_one "$s" sim sim & eval_one "$s" tabletop tabletop; wait; done; }
-stage_eval_yolo() { for s in $HELD_OUT; do eval_one "$s" "$YOLO" "yolo-$WEIGHTS"; done; }
+stage_eval_yolo() { for s in $HELD_OUT; do eval_one "$s" "$YOLO" "$TAG"; done; }
 stage_eval() { stage_eval_ref; stage_eval_yolo; }
 
 ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at k = 4, side by side
@@ -118,7 +144,7 @@ ground_one() {  # segmenter tag: eval grounding and a grounded-geometric demo at
 stage_ground_sim() { ground_one sim sim; }
 stage_ground_tabletop() { ground_one tabletop tabletop; }
 stage_ground_ref() { stage_ground_sim; stage_ground_tabletop; }
-stage_ground_yolo() { ground_one "$YOLO" "yolo-$WEIGHTS"; }
+stage_ground_yolo() { ground_one "$YOLO" "$TAG"; }
 stage_ground() { stage_ground_ref; stage_ground_yolo; }
 
 stage_plot() {

@@ -32,6 +32,9 @@ def _content_size(img: np.ndarray) -> tuple[int, int]:
     return int(rows[-1] - rows[0] + 1), int(cols[-1] - cols[0] + 1)
 
 
+WINDOW_S = 10.0  # the live-stream window
+
+
 def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> None:
     """Measured while the scripted expert runs (a static scene renders identical frames, which viser does not
     resend): distinct src values of each <img> per second, on the browser's clock."""
@@ -39,11 +42,11 @@ def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> Non
     ui.until(lambda: ui.api("/api/status")["mode"] == "running", what="the policy to run")
     time.sleep(1.0)
     views = ("Base", "Wrist")
-    all_times = ui.record_src_changes([ui.live_image(v) for v in views], 5.0)
+    all_times = ui.record_src_changes([ui.live_image(v) for v in views], WINDOW_S)
     rates = {}
     for view, times in zip(views, all_times, strict=True):
         rates[view] = ui.rate_hz(times)
-        print(f"\n[e2e] {view.lower()} live image: {len(times)} src changes in 5 s -> {rates[view]:.2f} Hz "
+        print(f"\n[e2e] {view.lower()} live image: {len(times)} src changes in {WINDOW_S:.0f} s -> {rates[view]:.2f} Hz "
               f"(browser clock, MutationObserver on the <img>, expert running)")
     server = ui.api("/api/status")["rates_hz"]
     print(f"[e2e] studio-side rates: {server}")
@@ -54,11 +57,12 @@ def test_page_loads_and_both_live_images_update(ui: Any, artifacts: Path) -> Non
         # Live means the image keeps changing through the whole window: at least 5 new frames, spread over more
         # than half of it (a stalled stream shows 0-1 changes; a one-off burst, changes bunched together). How
         # fast is a speed figure, measured by `obeyed bench studio` (same method), not asserted here: on a
-        # loaded 2-core CI machine the software-rendered browser alone has dropped it below 2 Hz.
+        # loaded 2-core CI machine the software-rendered browser alone has dropped it below 2 Hz, and a fresh
+        # clone's first expert run has paused the stream for 3.7 s (studio side 1.6 Hz over that window).
         span_s = (times[-1] - times[0]) / 1000.0 if times else 0.0
-        assert len(times) >= 5 and span_s >= 2.5, (
-            f"{view} view: {len(times)} new frames over {span_s:.1f} s of a 5 s window ({rates[view]:.2f} Hz): "
-            "the stream is not live")
+        assert len(times) >= 5 and span_s >= WINDOW_S / 2, (
+            f"{view} view: {len(times)} new frames over {span_s:.1f} s of a {WINDOW_S:.0f} s window "
+            f"({rates[view]:.2f} Hz): the stream is not live")
 
 
 def test_every_layer_is_shown_in_both_views(ui: Any, artifacts: Path) -> None:

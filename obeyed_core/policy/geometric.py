@@ -142,8 +142,10 @@ class PerceivedWorld:
     estimate: TargetEstimate
     joint_positions: np.ndarray
     gripper_closed: bool = False
-    lifted_z: float = 0.0  # median height of the target's visible points, for the "did it come up" check
-    start_z: float = 0.0
+    #: Per view, the median height of the target's visible points this cycle (absent: not seen now) and
+    #: where they were last seen before the grasp: the "did it come up" check compares the two.
+    heights: dict[View, float] = field(default_factory=dict)
+    rest_heights: dict[View, float] = field(default_factory=dict)
     history: list[str] = field(default_factory=list)
 
     @property
@@ -172,7 +174,18 @@ class PerceivedWorld:
         return T
 
     def object_center(self, name: str) -> np.ndarray:
-        return np.array([self.estimate.x, self.estimate.y, self.lifted_z])
+        """The target's centre; its height is how far it rose since the grasp began (the planner, which reads
+        it for the "did it come up" check, takes only differences of it)."""
+        return np.array([self.estimate.x, self.estimate.y, self.rise()])
+
+    def rise(self) -> float:
+        """How far the target's visible points rose, in the first view (base, then wrist) that sees it now and
+        saw it before the grasp. Either view can lose it under the gripper; the wrist sees a held object all
+        through the lift. 0 when neither does: the check then counts the grasp as failed."""
+        for view in VIEWS:
+            if view in self.heights and view in self.rest_heights:
+                return self.heights[view] - self.rest_heights[view]
+        return 0.0
 
 
 class PerceivedPlanner(PickPlacePlanner):
@@ -245,8 +258,7 @@ class GroundedGeometricPolicy:
             if est is None or bin_xy is None:
                 what = "the target" if est is None else "the bin"
                 return self._abstain(q6, f"{what} is not visible enough in the grounded views to act on")
-            self._world = PerceivedWorld(grounded.names[0], bin_xy, est, q6.copy(), lifted_z=est.top / 2,
-                                         start_z=est.top / 2)
+            self._world = PerceivedWorld(grounded.names[0], bin_xy, est, q6.copy())
             self._planner.begin(self._world, grounded.names[0])
         else:
             self._update(grounded, obs)
@@ -296,8 +308,13 @@ class GroundedGeometricPolicy:
             est = self._estimate(grounded, obs)
             if est is not None and SOURCE_RANK[est.source] >= SOURCE_RANK[w.estimate.source]:
                 w.estimate = est
-        pts = self._points(grounded, obs, "base", w.target)
-        if len(pts) >= 30:
-            w.lifted_z = float(np.median(pts[:, 2]))
+        if phase == "regrasp":
+            w.rest_heights.clear()  # the next approach measures the rise from where the target lies then
+        for view in VIEWS:
+            pts = self._points(grounded, obs, view, w.target)
+            if len(pts) < 30:
+                w.heights.pop(view, None)
+                continue
+            w.heights[view] = float(np.median(pts[:, 2]))
             if phase in ("start", "approach", "descend"):
-                w.start_z = w.lifted_z
+                w.rest_heights[view] = w.heights[view]

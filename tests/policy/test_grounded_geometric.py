@@ -126,3 +126,40 @@ def test_grounded_geometric_abstains_when_grounding_rejects(sim_world) -> None: 
     assert result.abstained and result.success
     assert result.steps == 1
     assert "not in the base view" in result.reason
+
+
+class _BaseViewLosesTargetAt:
+    """A grounding whose base view stops selecting the target from step `n` on (the gripper over it)."""
+
+    def __init__(self, grounder: PerceptionGrounder, n: int) -> None:
+        self.grounder, self.n = grounder, n
+
+    def begin(self, instruction: str):  # noqa: ANN201
+        session, outer = self.grounder.begin(instruction), self
+
+        class Steps:
+            count = 0
+
+            def step(self, obs):  # noqa: ANN001, ANN202
+                grounded = session.step(obs)
+                self.count += 1
+                if self.count >= outer.n and grounded.names:
+                    grounded.base.selection.marks[grounded.names[0]] = []
+                return grounded
+
+        return Steps()
+
+
+@pytest.mark.sim
+def test_a_grasp_is_judged_from_the_wrist_view_when_the_base_view_loses_the_target(sim_world) -> None:  # noqa: ANN001
+    # distractors k=4 seed 7004 with a trained YOLO: the base view lost the mayonnaise bottle under the
+    # gripper from the descent on; the bottle came up 28 cm in the gripper, seen all along in the wrist
+    # view, but the "did it come up" check read only the base view, released it and failed twice.
+    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
+                                  config=GrounderConfig(crossview="geometric"))
+    try:
+        result = EpisodeRunner(sim_world, sample_scenario("distractors", k=1, seed=4), GroundedGeometricPolicy(),
+                               grounding=_BaseViewLosesTargetAt(grounder, 20), max_steps=250).run()
+    finally:
+        grounder.close()
+    assert result.success, result.reason

@@ -73,6 +73,11 @@ STAMP="$VENV/.obeyed-installed"
 HASH=$(cat "$ROOT/pyproject.toml" <(echo "$EXTRAS") | sha256sum | cut -d' ' -f1)
 if [[ ! -f "$STAMP" || "$(cat "$STAMP")" != "$HASH" ]]; then
   step "installing obeyed-studio[$EXTRAS] (editable) into .venv"
+  # The installed .venv takes about 8 GiB (torch and its libraries); pip fails half-way, with a bare
+  # "No space left on device", on a disk with less. Say so before starting.
+  FREE_GIB=$(df -Pk "$VENV" | awk 'NR==2 {print int($4 / 1048576)}')
+  [[ $FREE_GIB -ge 8 ]] || fail "only $FREE_GIB GiB free on the disk of $VENV; the install needs about 8 GiB" \
+    "free disk space there (old clones' .venv folders are the usual culprit), then re-run"
   "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null || fail "upgrading pip" "check PyPI access"
   # torch + torchvision first, exactly pinned as a pair (the `torch` extra): both lie on this machine's disk,
   # and a loose pin, or torchvision resolved against another torch, gives a stack that fails at import.

@@ -41,7 +41,6 @@ TRAIN_NICE=${TRAIN_NICE:-5}
 PY=(nice -n "$NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli)
 SIM=(--size 320x240 --no-ground)
 mkdir -p "$OUT/logs"
-BEST=$OUT/runs/cpu/weights/best.pt
 # Which checkpoint is deployed: `last` (the end of the learning-rate schedule) by default. ultralytics' best.pt
 # is chosen on the export's val split, which here is one episode (40 images): on the held-out seen scenes the
 # checkpoint it chose had lost the wrist view's gripper (robot_arm AP50 0.04 against 0.80 for last.pt).
@@ -85,32 +84,29 @@ stage_record_heldout() {  # other seeds of the SEEN objects; UNSEEN objects; shi
   done
 }
 
-stage_export() {
-  [ -f "$OUT/export/train/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
-    --out "$OUT/export/train" --format yolo --every-n 2 --val-fraction 0.12 --seed 0 | tail -1
+export_seg() {  # folder every_n: `export seg` of everything in episodes/train, unless done
+  [ -f "$OUT/export/$1/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
+    --out "$OUT/export/$1" --format yolo --every-n "$2" --val-fraction 0.12 --seed 0 | tail -1
 }
 
-stage_export_full() {  # every episode in episodes/train (the approach-only ones and the whole demos)
-  [ -f "$OUT/export/full/data.yaml" ] || "${PY[@]}" export seg --episodes "$OUT/episodes/train" \
-    --out "$OUT/export/full" --format yolo --every-n 3 --val-fraction 0.12 --seed 0 | tail -1
+stage_export() { export_seg train 2; }
+stage_export_full() { export_seg full 3; }  # the approach-only episodes and the whole demos
+
+train_seg() {  # run data hours lr0 [train seg flags...]: one CPU training run, resumed if interrupted
+  local run=$1 data=$2 hours=$3 lr0=$4
+  shift 4
+  [ -f "$OUT/runs/$run/weights/model_card.json" ] && return  # written when a run ends
+  [ -f "$OUT/runs/$run/weights/last.pt" ] && set -- "$@" --resume
+  nice -n "$TRAIN_NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli train seg --data "$OUT/export/$data" \
+    --device cpu --imgsz "$IMGSZ" --batch 8 --nbs 8 --lr0 "$lr0" --cache ram --workers 2 --patience 0 \
+    --epochs 100 --hours "$hours" --project "$OUT/runs" --name "$run" "$@" \
+    2>>"$OUT/logs/train-$run.log" | tail -1 | tee "$OUT/train-$run.json"
 }
+
+stage_train() { train_seg cpu train "$HOURS" 0.002; }
 
 stage_finetune() {  # the cpu run's last.pt, trained on for $FT_HOURS h on the full export
-  [ -f "$OUT/runs/ft/weights/last.pt" ] && return
-  nice -n "$TRAIN_NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli train seg --data "$OUT/export/full" \
-    --model "$OUT/runs/cpu/weights/last.pt" --device cpu --imgsz "$IMGSZ" --batch 8 --nbs 8 --lr0 0.001 \
-    --cache ram --workers 2 --patience 0 --epochs 100 --hours "$FT_HOURS" --project "$OUT/runs" --name ft \
-    2>>"$OUT/logs/finetune.log" | tail -1 | tee "$OUT/finetune.json"
-}
-
-stage_train() {
-  [ -f "$BEST" ] && return
-  local resume=()
-  [ -f "$OUT/runs/cpu/weights/last.pt" ] && resume=(--resume)
-  nice -n "$TRAIN_NICE" timeout 7200 .venv/bin/python -m obeyed_core.cli train seg --data "$OUT/export/train" \
-    --device cpu --imgsz "$IMGSZ" --batch 8 --nbs 8 --lr0 0.002 --cache ram --workers 2 --patience 0 \
-    --epochs 100 --hours "$HOURS" --project "$OUT/runs" --name cpu "${resume[@]}" \
-    2>>"$OUT/logs/train.log" | tail -1 | tee "$OUT/train.json"
+  train_seg ft full "$FT_HOURS" 0.001 --model "$OUT/runs/cpu/weights/last.pt"
 }
 
 json_of() {  # out log cmd...: the command's last stdout line (its JSON) into out, atomically; skip if done.

@@ -176,16 +176,16 @@ class PerceivedWorld:
     def object_center(self, name: str) -> np.ndarray:
         """The target's centre; its height is how far it rose since the grasp began (the planner, which reads
         it for the "did it come up" check, takes only differences of it)."""
-        return np.array([self.estimate.x, self.estimate.y, self.rise()])
+        return np.array([self.estimate.x, self.estimate.y, self.rise() or 0.0])
 
-    def rise(self) -> float:
+    def rise(self) -> float | None:
         """How far the target's visible points rose, in the first view (base, then wrist) that sees it now and
-        saw it before the grasp. Either view can lose it under the gripper; the wrist sees a held object all
-        through the lift. 0 when neither does: the check then counts the grasp as failed."""
+        saw it before the grasp; None when no view does. Either view can lose it under the gripper; the wrist
+        sees a held object all through the lift, when its segmenter still finds it between the fingers."""
         for view in VIEWS:
             if view in self.heights and view in self.rest_heights:
                 return self.heights[view] - self.rest_heights[view]
-        return 0.0
+        return None
 
 
 class PerceivedPlanner(PickPlacePlanner):
@@ -196,6 +196,15 @@ class PerceivedPlanner(PickPlacePlanner):
 
     def _carry_z(self, grasp_height: float) -> float:
         return max(super()._carry_z(grasp_height), UNSEEN_CLEARANCE_TOP + 0.07 + grasp_height)
+
+    def _holding(self) -> bool:
+        """A grasp that failed leaves the target where it stood, in view again once the gripper rises; one that
+        holds it takes it out of sight (between the fingers, under the arm), where a segmenter often loses it.
+        So a target that no view sees after the lift counts as held; one seen not to rise does not."""
+        w = self._world
+        if isinstance(w, PerceivedWorld) and w.rise() is None:
+            return True
+        return super()._holding()
 
     @staticmethod
     def _clear(top: float) -> float:

@@ -11,6 +11,8 @@ from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.policy.base import EpisodeContext
 from obeyed_core.policy.geometric import (
     GroundedGeometricPolicy,
+    PerceivedWorld,
+    TargetEstimate,
     decode_depth,
     estimate_target,
     pick_estimate,
@@ -128,11 +130,11 @@ def test_grounded_geometric_abstains_when_grounding_rejects(sim_world) -> None: 
     assert "not in the base view" in result.reason
 
 
-class _BaseViewLosesTargetAt:
-    """A grounding whose base view stops selecting the target from step `n` on (the gripper over it)."""
+class _ViewsLoseTargetAt:
+    """A grounding whose `views` stop selecting the target from step `n` on (the gripper over it)."""
 
-    def __init__(self, grounder: PerceptionGrounder, n: int) -> None:
-        self.grounder, self.n = grounder, n
+    def __init__(self, grounder: PerceptionGrounder, n: int, views: tuple[str, ...]) -> None:
+        self.grounder, self.n, self.views = grounder, n, views
 
     def begin(self, instruction: str):  # noqa: ANN201
         session, outer = self.grounder.begin(instruction), self
@@ -144,22 +146,39 @@ class _BaseViewLosesTargetAt:
                 grounded = session.step(obs)
                 self.count += 1
                 if self.count >= outer.n and grounded.names:
-                    grounded.base.selection.marks[grounded.names[0]] = []
+                    for view in outer.views:
+                        grounded.view(view).selection.marks[grounded.names[0]] = []
                 return grounded
 
         return Steps()
 
 
-@pytest.mark.sim
-def test_a_grasp_is_judged_from_the_wrist_view_when_the_base_view_loses_the_target(sim_world) -> None:  # noqa: ANN001
+def _perceived(heights: dict, rest: dict) -> PerceivedWorld:
+    est = TargetEstimate(0.6, -0.1, 0.12, 0.0, 0.05, "base")
+    return PerceivedWorld("bottle", (0.0, 0.8), est, np.zeros(6), heights=heights, rest_heights=rest)
+
+
+def test_the_rise_of_the_target_is_read_from_whichever_view_saw_it_before_and_sees_it_now() -> None:
     # distractors k=4 seed 7004 with a trained YOLO: the base view lost the mayonnaise bottle under the
     # gripper from the descent on; the bottle came up 28 cm in the gripper, seen all along in the wrist
     # view, but the "did it come up" check read only the base view, released it and failed twice.
+    assert _perceived({"wrist": 0.43}, {"base": 0.07, "wrist": 0.13}).rise() == pytest.approx(0.30)
+    assert _perceived({"base": 0.09, "wrist": 0.43}, {"base": 0.07, "wrist": 0.13}).rise() == pytest.approx(0.02)
+    assert _perceived({"base": 0.30}, {"wrist": 0.13}).rise() is None  # not seen in the same view before
+    assert _perceived({}, {"base": 0.07}).rise() is None
+
+
+@pytest.mark.sim
+def test_a_target_lost_from_both_views_under_the_gripper_is_carried_not_dropped(sim_world) -> None:  # noqa: ANN001
+    # distractors k=4 seed 7003 with a trained YOLO: the spice bottle between the fingers was proposed in
+    # neither view from the descent on; it came up 33 cm in the gripper, and the policy, reading "did not
+    # come up" from no points at all, opened the gripper and failed twice. A grasp that fails leaves the
+    # target where it stood, in view once the gripper rises; one that holds it takes it out of sight.
     grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
                                   config=GrounderConfig(crossview="geometric"))
     try:
         result = EpisodeRunner(sim_world, sample_scenario("distractors", k=1, seed=4), GroundedGeometricPolicy(),
-                               grounding=_BaseViewLosesTargetAt(grounder, 20), max_steps=250).run()
+                               grounding=_ViewsLoseTargetAt(grounder, 20, ("base", "wrist")), max_steps=250).run()
     finally:
         grounder.close()
     assert result.success, result.reason

@@ -11,6 +11,7 @@ from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.policy.base import EpisodeContext
 from obeyed_core.policy.geometric import (
     GroundedGeometricPolicy,
+    PerceivedPlanner,
     PerceivedWorld,
     TargetEstimate,
     decode_depth,
@@ -130,29 +131,6 @@ def test_grounded_geometric_abstains_when_grounding_rejects(sim_world) -> None: 
     assert "not in the base view" in result.reason
 
 
-class _ViewsLoseTargetAt:
-    """A grounding whose `views` stop selecting the target from step `n` on (the gripper over it)."""
-
-    def __init__(self, grounder: PerceptionGrounder, n: int, views: tuple[str, ...]) -> None:
-        self.grounder, self.n, self.views = grounder, n, views
-
-    def begin(self, instruction: str):  # noqa: ANN201
-        session, outer = self.grounder.begin(instruction), self
-
-        class Steps:
-            count = 0
-
-            def step(self, obs):  # noqa: ANN001, ANN202
-                grounded = session.step(obs)
-                self.count += 1
-                if self.count >= outer.n and grounded.names:
-                    for view in outer.views:
-                        grounded.view(view).selection.marks[grounded.names[0]] = []
-                return grounded
-
-        return Steps()
-
-
 def _perceived(heights: dict, rest: dict) -> PerceivedWorld:
     est = TargetEstimate(0.6, -0.1, 0.12, 0.0, 0.05, "base")
     return PerceivedWorld("bottle", (0.0, 0.8), est, np.zeros(6), heights=heights, rest_heights=rest)
@@ -168,17 +146,18 @@ def test_the_rise_of_the_target_is_read_from_whichever_view_saw_it_before_and_se
     assert _perceived({}, {"base": 0.07}).rise() is None
 
 
-@pytest.mark.sim
-def test_a_target_lost_from_both_views_under_the_gripper_is_carried_not_dropped(sim_world) -> None:  # noqa: ANN001
+def test_a_target_lost_from_both_views_after_the_lift_counts_as_held() -> None:
     # distractors k=4 seed 7003 with a trained YOLO: the spice bottle between the fingers was proposed in
     # neither view from the descent on; it came up 33 cm in the gripper, and the policy, reading "did not
     # come up" from no points at all, opened the gripper and failed twice. A grasp that fails leaves the
     # target where it stood, in view once the gripper rises; one that holds it takes it out of sight.
-    grounder = PerceptionGrounder(segmenter="sim", vlm="oracle", depth="sim",
-                                  config=GrounderConfig(crossview="geometric"))
-    try:
-        result = EpisodeRunner(sim_world, sample_scenario("distractors", k=1, seed=4), GroundedGeometricPolicy(),
-                               grounding=_ViewsLoseTargetAt(grounder, 20, ("base", "wrist")), max_steps=250).run()
-    finally:
-        grounder.close()
-    assert result.success, result.reason
+    def holding(heights: dict) -> bool:
+        planner = PerceivedPlanner(control_hz=10.0)
+        world = _perceived(heights, {"base": 0.07, "wrist": 0.13})
+        world.gripper_closed = True
+        planner._world, planner._target, planner._start_z = world, world.target, 0.0
+        return planner._holding()
+
+    assert holding({})  # out of sight in both views
+    assert holding({"wrist": 0.43})  # seen to rise 30 cm
+    assert not holding({"base": 0.075})  # seen where it stood

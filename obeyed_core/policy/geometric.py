@@ -262,7 +262,7 @@ class GroundedGeometricPolicy:
         if self._world is None:
             if grounded.rejected or not grounded.names:
                 return self._abstain(q6, grounded.reason or "grounding found no task object")
-            est = self._estimate(grounded, obs)
+            est = self._estimate(grounded, self._target_points(grounded, obs, grounded.names[0]))
             bin_xy = self._bin_xy(grounded, obs)
             if est is None or bin_xy is None:
                 what = "the target" if est is None else "the bin"
@@ -289,12 +289,14 @@ class GroundedGeometricPolicy:
     def _points(self, grounded: GroundedObservation, obs: Observation, view: View, name: str) -> np.ndarray:
         return view_points(grounded.view(view), obs.frame(view), name, self.range_m)
 
-    def _estimate(self, grounded: GroundedObservation, obs: Observation) -> TargetEstimate | None:
-        target = grounded.names[0]
-        wrist = self._points(grounded, obs, "wrist", target)
+    def _target_points(self, grounded: GroundedObservation, obs: Observation, name: str) -> dict[View, np.ndarray]:
+        """The target's world points in each view, decoded once per cycle for the estimate and the lift check."""
+        return {view: self._points(grounded, obs, view, name) for view in VIEWS}
+
+    def _estimate(self, grounded: GroundedObservation, points: dict[View, np.ndarray]) -> TargetEstimate | None:
         view = grounded.view("wrist")
-        clipped = touches_border(view.proposals.mask_of(view.selection.marks.get(target, [])))
-        return pick_estimate(wrist, clipped, self._points(grounded, obs, "base", target))
+        clipped = touches_border(view.proposals.mask_of(view.selection.marks.get(grounded.names[0], [])))
+        return pick_estimate(points["wrist"], clipped, points["base"])
 
     def _bin_xy(self, grounded: GroundedObservation, obs: Observation) -> tuple[float, float] | None:
         names = grounded.names[1:]
@@ -313,14 +315,14 @@ class GroundedGeometricPolicy:
         assert w is not None
         w.joint_positions = np.asarray(obs.q[:6], float)
         phase = self.phase
+        points = self._target_points(grounded, obs, w.target)
         if phase in ("start", "approach", "descend", "regrasp"):
-            est = self._estimate(grounded, obs)
+            est = self._estimate(grounded, points)
             if est is not None and SOURCE_RANK[est.source] >= SOURCE_RANK[w.estimate.source]:
                 w.estimate = est
         if phase == "regrasp":
             w.rest_heights.clear()  # the next approach measures the rise from where the target lies then
-        for view in VIEWS:
-            pts = self._points(grounded, obs, view, w.target)
+        for view, pts in points.items():
             if len(pts) < 30:
                 w.heights.pop(view, None)
                 continue

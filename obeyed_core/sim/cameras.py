@@ -2,12 +2,18 @@
 
 Each view renders RGB, metric depth (0 = no hit) and instance segmentation remapped to the stable ids of
 `sim.scene`. `T_world_cam` is world-from-camera in the OpenCV convention (x right, y down, z forward).
+
+Shader "minimal" is this package's one-pass copy of SAPIEN's minimal camera shader (`shaders/minimal`): the
+same pixels wherever geometry was hit, rendered ~1.5x faster on a CPU rasteriser, because it drops two
+costs that add nothing to those pixels (image-based lighting without an environment map, and a composite
+pass that only paints the background, which `convert_pictures` repaints anyway).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,12 +46,16 @@ class Cameras:
         return {"base": self.base, "wrist": self.wrist}
 
 
+#: Camera shader folders: this package's one-pass minimal shader, or SAPIEN's built-in default.
+SHADER_DIRS = {"minimal": str(Path(__file__).parent / "shaders" / "minimal"), "default": "default"}
+
+
 def make_cameras(scene: sapien.Scene, wrist_mount: sapien.Entity, width: int, height: int, fovy_deg: float,
                  shader: str) -> Cameras:
     """Both cameras at width x height with the same vertical field of view; the wrist one on its mount."""
     fovy = math.radians(fovy_deg)
     near, far = layout.CAMERA_NEAR, layout.CAMERA_FAR
-    sapien.render.set_camera_shader_dir(shader)  # global in SAPIEN: read at camera creation
+    sapien.render.set_camera_shader_dir(SHADER_DIRS[shader])  # global in SAPIEN: read at camera creation
     base = scene.add_camera("base", width, height, fovy, near, far)
     _, T_cv = base_camera_look_at()
     base.entity.set_pose(pose_from_matrix(T_cv @ np.linalg.inv(SAPIEN_FROM_CV)))

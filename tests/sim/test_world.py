@@ -182,3 +182,41 @@ def test_nothing_is_in_the_bin_after_reset(sim_world: SimWorld) -> None:
     ev = sim_world.evaluate(sc)
     assert not ev and sc.target in ev.reason
     assert not sim_world.evaluate(sample_scenario("absent", seed=1), abstained=False)
+
+
+def test_minimal_shader_draws_the_same_pixels_as_sapiens_own(sim_world: SimWorld, k4) -> None:  # noqa: ANN001
+    """The package's one-pass minimal shader against SAPIEN's built-in two-pass one, on the same scene:
+    colour, depth and segmentation of every pixel that hits geometry must be bit-identical (the trained
+    segmenters learnt from pictures of the built-in shader)."""
+    import math
+
+    import sapien
+
+    from obeyed_core.sim import layout
+    from obeyed_core.sim.cameras import SHADER_DIRS
+
+    cfg = sim_world.config
+    assert cfg.shader == "minimal" and SHADER_DIRS["minimal"].endswith("shaders/minimal")
+    fovy = math.radians(cfg.fovy_deg)
+    near_far = (layout.CAMERA_NEAR, layout.CAMERA_FAR)
+    sapien.render.set_camera_shader_dir("minimal")  # SAPIEN's own, read when a camera is created
+    ref = {"base": sim_world.scene.add_camera("ref-base", cfg.width, cfg.height, fovy, *near_far)}
+    ref["base"].entity.set_pose(sim_world.base_camera.entity.pose)
+    wrist_link = sim_world.wrist_camera.entity
+    ref["wrist"] = sim_world.scene.add_mounted_camera("ref-wrist", wrist_link, sapien.Pose(), cfg.width,
+                                                      cfg.height, fovy, *near_far)
+    ours = {"base": sim_world.base_camera, "wrist": sim_world.wrist_camera}
+    try:
+        sim_world.scene.update_render()
+        for cam in (*ours.values(), *ref.values()):
+            cam.take_picture()
+        for view in ("base", "wrist"):
+            geo, geo_ref = (c.get_picture("PositionSegmentation") for c in (ours[view], ref[view]))
+            hit = geo[..., 3] > 0
+            assert hit.mean() > 0.5, view
+            np.testing.assert_array_equal(geo, geo_ref)
+            rgb, rgb_ref = (c.get_picture("Color")[..., :3] for c in (ours[view], ref[view]))
+            np.testing.assert_array_equal(rgb[hit], rgb_ref[hit])
+    finally:
+        sim_world.scene.remove_entity(ref["base"].entity)
+        wrist_link.remove_component(ref["wrist"])

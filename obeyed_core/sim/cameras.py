@@ -11,11 +11,13 @@ pass that only paints the background, which `convert_pictures` repaints anyway).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import sapien
 
@@ -81,6 +83,15 @@ def read_pictures(cam: Any, shader: str) -> tuple[np.ndarray, Any]:
     return color, geometry
 
 
+@functools.lru_cache(maxsize=4)
+def _sky(height: int, width: int) -> np.ndarray:
+    """A read-only image of SKY_RGB, the source the sky pixels are copied from."""
+    sky = np.empty((height, width, 3), np.uint8)
+    sky[:] = SKY_RGB
+    sky.flags.writeable = False
+    return sky
+
+
 def convert_pictures(color: np.ndarray, geometry: Any, *, shader: str, lut: np.ndarray, K: np.ndarray,
                      T_world_cam: np.ndarray, seg_ids: dict[int, SegInfo], stamp: float) -> CameraFrame:
     """Pictures -> CameraFrame: RGB, metric depth and stable ids (numpy work only)."""
@@ -97,10 +108,12 @@ def convert_pictures(color: np.ndarray, geometry: Any, *, shader: str, lut: np.n
         raw = segp[..., 1].astype(np.int64)
         hit = pos[..., 3] < 1.0
         depth = np.where(hit, -pos[..., 2], 0.0).astype(np.float32)
-    rgb = np.ascontiguousarray(color[..., :3]) if color.dtype == np.uint8 else \
+    # cv2 drops the alpha and paints the sky in ~0.3 ms at 720x540, where numpy's strided copy and boolean
+    # assignment took ~14 ms.
+    rgb = cv2.cvtColor(color, cv2.COLOR_RGBA2RGB) if color.dtype == np.uint8 else \
         (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
     if shader == "minimal":
-        rgb[~hit] = SKY_RGB
+        cv2.copyTo(_sky(*rgb.shape[:2]), (~hit).view(np.uint8), rgb)
     seg = np.take(lut, raw, mode="clip").astype(np.int32, copy=False)
     seg[raw >= len(lut)] = ID_BACKGROUND
     return CameraFrame(rgb=rgb, K=K.copy(), T_world_cam=T_world_cam, depth=depth, seg=seg,

@@ -2,7 +2,8 @@
 
 The studio runs the scripted expert; a MutationObserver on each live <img> counts `src` changes on the
 browser's clock (a new src = a new sim frame: viser does not resend identical images). Several windows
-are measured and their median reported, beside the studio-side rates from /api/status.
+are measured and their median reported, beside the studio-side rates from /api/status. Only windows in
+which the expert ran throughout count: a window in which the episode ended is measured again.
 
 `scene_rate` picks the "3D view rate" for the run: on a GPU-less page each 3D update makes the browser
 redraw the 3D canvas in software, and camera frames arriving meanwhile are merged (the page shows only the
@@ -22,10 +23,29 @@ import numpy as np
 
 from app.browser import chromium_context, free_port, live_image, rate_hz, record_src_changes
 
+#: Windows (per window asked for) that may be thrown away because the episode ended inside them.
+MAX_DISCARDED = 3
+
 
 def _api(url: str) -> dict:
     with urllib.request.urlopen(url, timeout=10) as r:
         return json.loads(r.read())
+
+
+def _restart(pg) -> None:  # noqa: ANN001
+    """A fresh episode of the expert: reset the scene, run."""
+    pg.get_by_role("button", name="reset", exact=True).click()
+    time.sleep(1.0)
+    pg.get_by_role("button", name="run", exact=True).click()
+    time.sleep(1.5)
+
+
+def _ran_throughout(before: dict, after: dict) -> bool:
+    """Whether the expert ran through a whole window: running at both ends, in the same episode (its step
+    count went on growing). A window in which the episode ended (settling, judging, paused) shows frames
+    that stop changing, which says nothing about the stream's rate."""
+    return (before.get("mode") == after.get("mode") == "running"
+            and int(after.get("episode_step", 0)) > int(before.get("episode_step", 0)))
 
 
 def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0,
@@ -54,22 +74,28 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
                 time.sleep(1.5)
                 rates: dict[str, list[float]] = {"base": [], "wrist": []}
                 server: list[dict] = []
-                for _ in range(windows):
-                    if _api(f"{studio.api_url}/api/status").get("mode") != "running":
-                        pg.get_by_role("button", name="reset", exact=True).click()
-                        time.sleep(1.0)
-                        pg.get_by_role("button", name="run", exact=True).click()
-                        time.sleep(1.5)
+                discarded = 0
+                while len(server) < windows and discarded < MAX_DISCARDED * windows:
+                    before = _api(f"{studio.api_url}/api/status")
+                    if before.get("mode") != "running":
+                        _restart(pg)
+                        continue
                     times = record_src_changes(pg, [live_image(pg, "Base"), live_image(pg, "Wrist")], seconds)
+                    after = _api(f"{studio.api_url}/api/status")
+                    if not _ran_throughout(before, after):
+                        discarded += 1
+                        continue
                     rates["base"].append(rate_hz(times[0]))
                     rates["wrist"].append(rate_hz(times[1]))
-                    server.append(_api(f"{studio.api_url}/api/status").get("rates_hz", {}))
+                    server.append(after.get("rates_hz", {}))
         finally:
             studio.stop()
+    if not server:
+        raise RuntimeError(f"no {seconds} s window with the expert running throughout in {discarded} tries")
     return {"base_hz": float(np.median(rates["base"])), "wrist_hz": float(np.median(rates["wrist"])),
             "windows": {k: [round(x, 2) for x in v] for k, v in rates.items()},
             "studio_side_hz": server[-1] if server else {}, "size": f"{size[0]}x{size[1]}", "seconds": seconds,
-            "scene_rate": scene_rate}
+            "scene_rate": scene_rate, "discarded_windows": discarded}
 
 
 def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
@@ -84,3 +110,5 @@ def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
         t.add_row(v, f"{hz:.2f}", ", ".join(f"{x:.1f}" for x in res["windows"][v]), "10.0", f"{hz / 10.0:.2f}")
     console.print(t)
     console.print(f"studio-side rates: {res['studio_side_hz']}")
+    if res.get("discarded_windows"):
+        console.print(f"{res['discarded_windows']} window(s) measured again: the episode ended inside them")

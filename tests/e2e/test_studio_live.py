@@ -126,3 +126,14 @@ def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_contex
         assert canvas["width"] >= 240 and canvas["x"] >= boxes[0]["x"] + boxes[0]["width"]
     finally:
         pg.close()
+
+
+def test_bench_counts_only_windows_the_expert_ran_through() -> None:
+    """A window in which the episode ended (the frames stop changing) must not be averaged in."""
+    from app.bench import _ran_throughout
+
+    running = {"mode": "running", "episode_step": 40}
+    assert _ran_throughout(running, {"mode": "running", "episode_step": 75})
+    assert not _ran_throughout(running, {"mode": "paused", "episode_step": 0})
+    assert not _ran_throughout(running, {"mode": "running", "episode_step": 3})  # a new episode began
+    assert not _ran_throughout({"mode": "paused", "episode_step": 0}, {"mode": "running", "episode_step": 5})

@@ -85,6 +85,8 @@ BAD = [
     "bench sim --sizes 100000x1",
     "bench parse --chars 0",
     "bench grounding --size abc",
+    "bench marks --n 0",
+    "bench marks --sizes abc",
     "bench grounding --cycles 0",
     "bench studio --size abc",
     "bench studio --scene-rate 3hz",

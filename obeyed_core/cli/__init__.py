@@ -23,7 +23,7 @@ from obeyed_core.cli.registry import Commands
 
 #: The library's own command modules, in the order `obeyed --help` lists them.
 MODULES = (
-    "doctor", "sim", "grounding", "evaluation", "paper", "episodes", "data", "datasets", "vlm",
+    "doctor", "sim", "grounding", "evaluation", "paper", "episodes", "data", "datasets", "vlm", "marks",
 )
 PLUGIN_GROUP = "obeyed.commands"
 

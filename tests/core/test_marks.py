@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import cv2
 import numpy as np
 import pytest
@@ -125,3 +127,47 @@ def test_masked_crop_is_tight_and_suppresses_clutter_inside_the_box() -> None:
     assert edge.shape == (28, 38, 3)
     with pytest.raises(ValueError):
         masked_crop(rgb, np.zeros((H, W), bool))
+
+
+def _pinned_proposals(h: int = 90, w: int = 120) -> Proposals:
+    """Ridged, concave, border-touching, tiny, split and empty masks: the shapes where label placement and
+    outlines have edge cases."""
+    ms = [np.zeros((h, w), np.uint8) for _ in range(11)]
+    cv2.circle(ms[0], (40, 45), 25, 1, thickness=9)  # ring: a circular ridge
+    ms[1][10:60, 70:110] = 1  # U shape
+    ms[1][10:48, 80:100] = 0
+    ms[2][70:76, 5:115] = 1  # long bar: a straight ridge
+    ms[3][:, :12] = 1  # touches three image borders
+    ms[4][80:, 100:] = 1  # bottom-right corner
+    ms[5][3, 60] = 1  # one pixel
+    ms[6][20, 20:22] = 1  # two pixels
+    cv2.line(ms[7], (15, 85), (60, 55), 1, 1)  # thin diagonal
+    ms[8][30:36, 55:61] = 1  # two parts
+    ms[8][40:44, 90:118] = 1
+    # ms[9] stays empty
+    ms[10][0, :] = 1  # one border row
+    return _props([x.astype(bool) for x in ms], ["object"] * (len(ms) - 1) + ["robot_arm"])
+
+
+def _digest(img: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(img).tobytes()).hexdigest()[:16]
+
+
+def test_label_positions_and_pixels_are_pinned_on_edge_case_masks() -> None:
+    """Exact label positions and overlay pixels, recorded from the straightforward per-mask implementation
+    (full-image bounding box, padded crop, distance transform, ridge point nearest the centroid) before it
+    was made faster: any change to where numbers land or what is drawn fails here. The pixel digests also
+    pin OpenCV's text rasterisation, so an OpenCV upgrade that changes it shows up here too."""
+    props = _pinned_proposals()
+    rgb = np.random.default_rng(3).integers(0, 256, (90, 120, 3), dtype=np.uint8)
+    assert label_positions(props) == [(61, 58), (77, 53), (59, 72), (5, 44), (109, 84), (60, 3), (20, 20),
+                                      (37, 70), (58, 33), None, (59, 0)]
+    assert _digest(draw_marks(rgb, props)) == "fd74bd7fe8f3c623"
+    assert _digest(draw_marks(rgb, props, highlight={2: "bin", 4: "a / b"})) == "349a25415b1bbe0d"
+    # The same shapes at 720 x 540 (other text metrics, bigger distance transforms).
+    big = Proposals(np.stack([cv2.resize(m.view(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
+                              for m in props.masks]), props.classes, props.scores)
+    assert label_positions(big) == [(386, 233), (461, 321), (359, 437), (35, 269), (659, 509), (362, 20),
+                                    (125, 122), (227, 422), (348, 198), None, (359, 2)]
+    big_rgb = np.random.default_rng(3).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    assert _digest(draw_marks(big_rgb, big, highlight={1: "ketchup bottle"})) == "8cb758ec4cadaff5"

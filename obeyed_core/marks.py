@@ -49,25 +49,43 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     return None if w == 0 or h == 0 else (x, y, x + w, y + h)
 
 
-def _label_position(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> tuple[int, int] | None:
-    box = box or _bbox(mask)
-    if box is None:
-        return None
-    x0, y0, x1, y1 = box
-    crop = cv2.copyMakeBorder(
-        np.ascontiguousarray(mask[y0:y1, x0:x1]).view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0
-    )
-    dist = cv2.distanceTransform(crop, cv2.DIST_L2, cv2.DIST_MASK_5)
-    # Long shapes have a ridge of equal maxima: take the ridge point nearest the mask's centroid.
-    ys, xs = np.nonzero(dist >= dist.max() - 0.5)
-    mom = cv2.moments(crop, binaryImage=True)
+Box = tuple[int, int, int, int]
+#: Per proposal, in mark order: its bounding box and where its number goes (both None for an empty mask).
+Layout = tuple[tuple[Box | None, tuple[int, int] | None], ...]
+
+
+def _label_position(crop: np.ndarray, x0: int, y0: int) -> tuple[int, int]:
+    """Where the number of the mask whose bounding-box crop (bool, non-empty) starts at (x0, y0) goes: the
+    maximum of the distance transform of the 1-px zero-padded crop (the image border counts as outside)."""
+    pad = cv2.copyMakeBorder(np.ascontiguousarray(crop).view(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = cv2.distanceTransform(pad, cv2.DIST_L2, cv2.DIST_MASK_5)
+    # Long shapes have a ridge of equal maxima: take the ridge point nearest the mask's centroid (the first
+    # in row-major order on a tie). flatnonzero + divmod gives np.nonzero's order at half its cost.
+    ys, xs = np.divmod(np.flatnonzero(dist >= dist.max() - 0.5), dist.shape[1])
+    mom = cv2.moments(pad, binaryImage=True)
     k = int(np.argmin((xs - mom["m10"] / mom["m00"]) ** 2 + (ys - mom["m01"] / mom["m00"]) ** 2))
     return int(x0 + xs[k] - 1), int(y0 + ys[k] - 1)
 
 
+def _compute_layout(proposals: Proposals) -> Layout:
+    masks = proposals.masks.astype(bool, copy=False)
+    out = []
+    for mask in masks:
+        box = _bbox(mask)
+        pos = None if box is None else _label_position(mask[box[1]:box[3], box[0]:box[2]], box[0], box[1])
+        out.append((box, pos))
+    return tuple(out)
+
+
+def mark_layout(proposals: Proposals) -> Layout:
+    """Bounding box and number position of every proposal, computed once per `Proposals` however many
+    consumers draw it (the VLM prompt, the studio's layers, the recorder's annotations)."""
+    return proposals.derived("marks.layout", _compute_layout)
+
+
 def label_positions(proposals: Proposals) -> list[tuple[int, int] | None]:
     """(x, y) pixel where each proposal's number is drawn (None for an empty mask), in mark order."""
-    return [_label_position(m) for m in proposals.masks.astype(bool, copy=False)]
+    return [pos for _, pos in mark_layout(proposals)]
 
 
 def _text_metrics(height: int, width: int) -> tuple[float, int]:
@@ -91,8 +109,8 @@ def _draw_label(
     (tw, th), base = cv2.getTextSize(text, FONT, scale, thickness)
     pad = max(2, thickness + 1)
     bw, bh = tw + 2 * pad, th + base + 2 * pad
-    x0 = int(np.clip(center[0] - bw // 2, 0, max(0, w - bw)))
-    y0 = int(np.clip(center[1] - bh // 2, 0, max(0, h - bh)))
+    x0 = max(0, min(center[0] - bw // 2, w - bw))  # clipped into the image (plain ints: np.clip costs more)
+    y0 = max(0, min(center[1] - bh // 2, h - bh))
     x1, y1 = min(w, x0 + bw), min(h, y0 + bh)
     roi = out[y0:y1, x0:x1]
     color = np.array(box_color, np.float32)
@@ -121,22 +139,17 @@ def draw_marks(
     out = rgb.copy()
     h, w = out.shape[:2]
     scale, thickness = _text_metrics(h, w)
-    items: list[tuple[int, tuple[int, int, int, int], np.ndarray]] = []
-    for i, mask in enumerate(proposals.masks.astype(bool, copy=False)):
-        box = _bbox(mask)
-        if box is not None:
-            items.append((i + 1, box, mask))
+    masks = proposals.masks.astype(bool, copy=False)
+    items = [(i + 1, box, pos, masks[i]) for i, (box, pos) in enumerate(mark_layout(proposals)) if box and pos]
     # Normal marks first, highlighted ones on top.
     items.sort(key=lambda it: it[0] in hl)
     kerns = {emph: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1,) * 2)
              for emph, px in ((False, st.outline_px), (True, st.highlight_outline_px))}
-    for mark, box, mask in items:
+    for mark, box, _, mask in items:
         emph = mark in hl
         _fill_and_outline(out, mark, box, mask, st.highlight_fill_alpha if emph else st.fill_alpha, kerns[emph],
                           grow=st.highlight_outline_px + 1)
-    for mark, box, mask in items:
-        pos = _label_position(mask, box)
-        assert pos is not None  # items hold non-empty masks only
+    for mark, _, pos, _ in items:
         if mark in hl:
             text, box_color, box_alpha = f"{mark}: {hl[mark]}", mark_color(mark), 0.9
         else:
@@ -157,7 +170,7 @@ def _fill_and_outline(out: np.ndarray, mark: int, box: tuple[int, int, int, int]
     m = mask[y0:y1, x0:x1]
     roi = out[y0:y1, x0:x1]
     solid = np.empty_like(roi)
-    solid[:] = mark_color(mark)
+    cv2.rectangle(solid, (0, 0), (x1 - x0, y1 - y0), mark_color(mark), -1)  # 6x faster than solid[:] = colour
     # Blend the whole box in C, then keep the blend only on mask pixels (no per-pixel fancy indexing).
     m8 = m.view(np.uint8)
     cv2.copyTo(cv2.addWeighted(roi, 1.0 - alpha, solid, alpha, 0.0), m8, roi)

@@ -6,8 +6,9 @@ Shapes are in the type comments: H x W images, masks boolean H x W.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 
@@ -21,6 +22,7 @@ GateState = Literal["regrounded", "tracked", "lost"]
 PROPOSAL_CLASSES: tuple[ProposalClass, ProposalClass] = ("robot_arm", "object")
 #: Ground-truth segmentation kinds of the sim.
 SegKind = Literal["robot_arm", "gripper", "object", "bin", "table", "background"]
+_T = TypeVar("_T")
 
 
 @dataclass
@@ -73,13 +75,20 @@ class Observation:
 
 @dataclass
 class Proposals:
-    """Instance mask proposals for one view; index i is mark number i + 1 in set-of-mark prompts."""
+    """Instance mask proposals for one view; index i is mark number i + 1 in set-of-mark prompts.
+
+    The masks are not modified once made (a stage that wants other masks makes new `Proposals`), which is
+    what lets `derived` compute a value from them once for every consumer.
+    """
 
     masks: np.ndarray  # N x H x W bool
     classes: list[ProposalClass]
     scores: np.ndarray  # N float32
     #: Optional per-proposal label (sim ground-truth name, or a detector's class name); never shown to a VLM.
     labels: list[str | None] = field(default_factory=list)
+    #: key -> (the masks array it was computed from, value); see `derived`.
+    _derived: dict[str, tuple[np.ndarray, Any]] = field(default_factory=dict, init=False, repr=False,
+                                                        compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.masks)
@@ -92,6 +101,19 @@ class Proposals:
 
     def __len__(self) -> int:
         return len(self.masks)
+
+    def derived(self, key: str, compute: Callable[[Proposals], _T]) -> _T:
+        """`compute(self)`, computed once per proposal set and `key`, for values derived from the masks
+        that several consumers need for the same frame (e.g. where the set-of-mark numbers go: the VLM
+        prompt, the studio's layers and the recorder's annotations all draw them). Recomputed when `masks`
+        is replaced by another array. Two threads may both compute a missing value; either result is kept,
+        and both are the same."""
+        hit = self._derived.get(key)
+        if hit is not None and hit[0] is self.masks:
+            return hit[1]
+        value = compute(self)
+        self._derived[key] = (self.masks, value)
+        return value
 
     @property
     def marks(self) -> list[int]:

@@ -171,3 +171,31 @@ def test_label_positions_and_pixels_are_pinned_on_edge_case_masks() -> None:
                                     (125, 122), (227, 422), (348, 198), None, (359, 2)]
     big_rgb = np.random.default_rng(3).integers(0, 256, (H, W, 3), dtype=np.uint8)
     assert _digest(draw_marks(big_rgb, big, highlight={1: "ketchup bottle"})) == "8cb758ec4cadaff5"
+
+
+def test_mark_layout_is_computed_once_per_proposals(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The VLM prompt, the studio's layers and the recorder's annotations draw the same proposals: the
+    number positions are computed once for all of them, and again only for other masks."""
+    import obeyed_core.marks as marks
+
+    calls: list[tuple[int, int]] = []
+    real = marks._label_position
+
+    def counting(crop: np.ndarray, x0: int, y0: int) -> tuple[int, int]:
+        calls.append((x0, y0))
+        return real(crop, x0, y0)
+
+    monkeypatch.setattr(marks, "_label_position", counting)
+    props = _props([_rect(100, 100, 200, 140), np.zeros((H, W), bool), _rect(400, 200, 500, 400)])
+    rgb = np.zeros((H, W, 3), np.uint8)
+    first = label_positions(props)
+    draw_marks(rgb, props)
+    draw_marks(rgb, props, highlight={1: "ketchup bottle"})
+    assert label_positions(props) == first and first[1] is None
+    assert len(calls) == 2  # two non-empty masks, each placed once
+    props.masks = np.stack([_rect(10, 10, 30, 30)])  # other masks: placed anew
+    props.classes, props.scores, props.labels = ["object"], np.ones(1, np.float32), [None]
+    assert label_positions(props) == [(19, 19)] and len(calls) == 3
+    # A new Proposals over the same arrays starts with nothing computed.
+    again = Proposals(props.masks, props.classes, props.scores)
+    assert label_positions(again) == [(19, 19)] and len(calls) == 4

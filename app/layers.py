@@ -64,25 +64,34 @@ def caption_strip(width: int, height: int, text: str, color: tuple[int, int, int
     thick = max(1, round(1.5 * min(height, width) / 540.0))
     (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
     out = np.empty((th + base + 8, width, 3), np.uint8)
-    out[:] = color
+    cv2.rectangle(out, (0, 0), (width, out.shape[0]), color, -1)  # several times cheaper than out[:] = color
     fit = text[: max(8, int(len(text) * (width - 8) / max(tw, 1)))]  # cut what would run off the edge
     cv2.putText(out, fit, (4, 4 + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick, cv2.LINE_AA)
     return out
 
 
-def _banner(img: np.ndarray, text: str) -> np.ndarray:
-    """`img` with a caption strip stacked on top (never covering pixels: marks near the edge stay visible),
-    so a screenshot says what it shows without the GUI around it."""
-    return np.vstack([caption_strip(img.shape[1], img.shape[0], text, (30, 30, 30)), img])
+TOP_COLOR, REJECTED_COLOR = (30, 30, 30), (190, 20, 20)
 
 
-def _bottom_banner(img: np.ndarray, text: str) -> np.ndarray:
-    """`img` with a red strip stacked below (used for rejections)."""
-    return np.vstack([img, caption_strip(img.shape[1], img.shape[0], text, (190, 20, 20))])
+def _canvas(h: int, w: int, top: str, bottom: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """An image with a caption strip on top and, when `bottom` is given, a red strip below (strips are
+    stacked, never drawn over pixels: marks near the edge stay visible, and a screenshot says what it shows
+    without the GUI around it); returned with the view of its h x w body rows, for the caller to fill in
+    place (one allocation, no stacking copy)."""
+    head = caption_strip(w, h, top, TOP_COLOR)
+    top_h = head.shape[0]
+    # The red strip is sized to the image with its caption (h + top_h rows), as when it was stacked below that.
+    foot = caption_strip(w, h + top_h, bottom, REJECTED_COLOR) if bottom else np.empty((0, w, 3), np.uint8)
+    canvas = np.empty((top_h + h + foot.shape[0], w, 3), np.uint8)
+    canvas[:top_h] = head
+    canvas[top_h + h:] = foot
+    return canvas, canvas[top_h:top_h + h]
 
 
 def _placeholder(shape: tuple[int, int], text: str) -> np.ndarray:
-    return _banner(np.full((shape[0], shape[1], 3), 40, np.uint8), text)
+    canvas, body = _canvas(shape[0], shape[1], text)
+    body.fill(40)
+    return canvas
 
 
 def render_layer(v: ViewLayers, layer: Layer, *, caption: str = "", rejected: str = "") -> np.ndarray:
@@ -102,17 +111,17 @@ def render_layer(v: ViewLayers, layer: Layer, *, caption: str = "", rejected: st
     if layer == "marks":
         if v.proposals is None:
             return _placeholder((h, w), f"{title}: not grounded yet")
-        return _banner(draw_marks(v.rgb, v.proposals), f"{title}: {len(v.proposals)} proposals")
+        canvas, body = _canvas(h, w, f"{title}: {len(v.proposals)} proposals")
+        draw_marks(v.rgb, v.proposals, out=body)
+        return canvas
     if layer == "selection":
         if v.proposals is None:
             return _placeholder((h, w), f"{title}: not grounded yet")
-        img = draw_marks(v.rgb, v.proposals, highlight=highlight_of(v.selection))
         chosen = ", ".join(f"{n}={ms}" for n, ms in v.selection.items()) or "nothing selected"
         src = f" [{v.source}]" if v.source else ""
-        img = _banner(img, f"{title}{src}: {chosen}")
-        if rejected:
-            img = _bottom_banner(img, f"REJECTED: {rejected}")
-        return img
+        canvas, body = _canvas(h, w, f"{title}{src}: {chosen}", f"REJECTED: {rejected}" if rejected else "")
+        draw_marks(v.rgb, v.proposals, highlight=highlight_of(v.selection), out=body)
+        return canvas
     if layer == "depth":
         if v.grounded is None:
             return _placeholder((h, w), f"{title}: not grounded yet")

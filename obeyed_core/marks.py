@@ -124,11 +124,14 @@ def draw_marks(
     *,
     highlight: dict[int, str] | None = None,
     style: MarkStyle | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Set-of-mark overlay: every proposal numbered from 1; `highlight` (mark -> name) emphasised and named.
 
     The highlighted marks (the studio's "VLM selection" layer) get a thicker outline, a stronger fill and
     a "<mark>: <name>" label on a box in the mask colour, drawn last so they stay on top.
+    `out` (H x W x 3 uint8, e.g. the image rows of a captioned canvas) receives a copy of `rgb` and the
+    overlay, saving a copy of the whole image; by default a new array does. `rgb` itself is never changed.
     """
     st = style or MarkStyle()
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
@@ -136,7 +139,14 @@ def draw_marks(
     if len(proposals) and proposals.masks.shape[1:] != rgb.shape[:2]:
         raise ValueError(f"draw_marks: masks {proposals.masks.shape[1:]} do not match image {rgb.shape[:2]}")
     hl = highlight or {}
-    out = rgb.copy()
+    if out is None:
+        out = rgb.copy()
+    elif out.shape != rgb.shape or out.dtype != np.uint8:
+        raise ValueError(f"draw_marks: out is {out.shape} {out.dtype}, expected {rgb.shape} uint8")
+    elif np.may_share_memory(out, rgb):
+        raise ValueError("draw_marks: out overlaps rgb; pass a separate array")
+    else:
+        np.copyto(out, rgb)
     h, w = out.shape[:2]
     scale, thickness = _text_metrics(h, w)
     masks = proposals.masks.astype(bool, copy=False)

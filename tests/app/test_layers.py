@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -93,3 +95,26 @@ def test_unknown_layer_raises() -> None:
 
 def test_highlight_of_names_every_selected_mark() -> None:
     assert highlight_of({"a": [1, 3], "b": [3]}) == {1: "a", 3: "a / b"}
+
+
+def _digest(img: np.ndarray) -> tuple[str, tuple[int, ...]]:
+    return hashlib.sha256(np.ascontiguousarray(img).tobytes()).hexdigest()[:16], img.shape
+
+
+def test_captioned_layers_are_pinned() -> None:
+    """Exact pixels of the captioned layers (marks, selection, rejection strip, placeholders), recorded from
+    the implementation that stacked separately drawn strips and overlays before it drew into one canvas:
+    a change to what the operator sees fails here. The digests also pin OpenCV's text rasterisation."""
+    v, bare = _view(), ViewLayers(rgb=_view().rgb)
+    got = [_digest(render_layer(v, "marks", caption="base t=1.0s")),
+           _digest(render_layer(bare, "marks", caption="wrist")),
+           _digest(render_layer(v, "selection", caption="base t=1.0s")),
+           _digest(render_layer(bare, "selection", caption="wrist")),
+           _digest(render_layer(v, "selection", rejected="'nutella jar' is not in the base view")),
+           _digest(render_layer(bare, "depth")),
+           _digest(render_layer(bare, "policy", caption="x")),
+           _digest(render_layer(_view(540, 720), "selection", caption="base", rejected="why"))]
+    assert got == [("5c43b465d91fa543", (292, 360, 3)), ("cf59362c26bf0e88", (292, 360, 3)),
+                   ("c90e8fba76c415ab", (292, 360, 3)), ("83fef68d0251801d", (292, 360, 3)),
+                   ("278bf9820a614c33", (314, 360, 3)), ("b3642d22f6c0c833", (292, 360, 3)),
+                   ("b8447fedbcb612dd", (292, 360, 3)), ("0951140e50341b24", (595, 720, 3))]

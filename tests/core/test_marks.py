@@ -199,3 +199,18 @@ def test_mark_layout_is_computed_once_per_proposals(monkeypatch: pytest.MonkeyPa
     # A new Proposals over the same arrays starts with nothing computed.
     again = Proposals(props.masks, props.classes, props.scores)
     assert label_positions(again) == [(19, 19)] and len(calls) == 4
+
+
+def test_draw_marks_into_a_given_array_matches_a_fresh_copy() -> None:
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    props = _props([_rect(100, 100, 300, 260), _rect(0, 200, 50, 540)])
+    canvas = np.zeros((H + 30, W, 3), np.uint8)
+    body = canvas[30:]
+    assert draw_marks(rgb, props, highlight={2: "bin"}, out=body) is body
+    np.testing.assert_array_equal(canvas[30:], draw_marks(rgb, props, highlight={2: "bin"}))
+    assert not canvas[:30].any()  # nothing outside `out` is touched
+    with pytest.raises(ValueError, match="out is"):
+        draw_marks(rgb, props, out=np.zeros((H, W, 4), np.uint8))
+    with pytest.raises(ValueError, match="overlaps"):
+        draw_marks(rgb, props, out=rgb)

@@ -69,8 +69,10 @@ def _per_view_ms(frames: list[Sample], fn: Callable[[np.ndarray, Proposals], Any
 
 
 def bench_marks(sizes: Sequence[tuple[int, int]] = DEFAULT_SIZES, n: int = 30) -> dict[str, Any]:
-    """Median ms per frame (one view) of `draw_marks` (plain and with two marks highlighted) and of
-    `label_positions`, over every captured frame of each size; also the mean proposal count."""
+    """Median CPU ms per frame (one view), over every captured frame of each size, of `label_positions` and
+    `draw_marks` (plain and with two marks highlighted) on proposals nothing was computed for yet (the first
+    consumer of a frame), and of `draw_marks` on proposals already drawn once (every later consumer: the
+    layout is shared); also the mean proposal count."""
     if n <= 0:
         raise ValueError(f"n must be positive, got {n}")
     if not sizes:
@@ -80,9 +82,12 @@ def bench_marks(sizes: Sequence[tuple[int, int]] = DEFAULT_SIZES, n: int = 30) -
     hl = {1: "ketchup bottle", 2: "grey bin"}
     for size, frames in samples.items():
         rows[size] = {
-            "draw_marks_ms": _per_view_ms(frames, lambda rgb, p: draw_marks(rgb, p), n),
-            "draw_marks_highlight_ms": _per_view_ms(frames, lambda rgb, p: draw_marks(rgb, p, highlight=hl), n),
             "label_positions_ms": _per_view_ms(frames, lambda rgb, p: label_positions(_fresh(p)), n),
+            "draw_marks_ms": _per_view_ms(frames, lambda rgb, p: draw_marks(rgb, _fresh(p)), n),
+            "draw_marks_highlight_ms": _per_view_ms(
+                frames, lambda rgb, p: draw_marks(rgb, _fresh(p), highlight=hl), n),
+            # Every consumer after the first: the layout was computed for these proposals already.
+            "draw_marks_shared_layout_ms": _per_view_ms(frames, lambda rgb, p: draw_marks(rgb, p), n),
             "proposals": float(np.mean([len(p) for _, p in frames])),
         }
     return {"sizes": rows, "frames_per_size": len(next(iter(samples.values()))), "n": n}
@@ -99,10 +104,14 @@ def print_marks_table(res: dict[str, Any], console: Any = None) -> None:
     from rich.table import Table
 
     console = console or Console(stderr=True)
-    table = Table(title=f"set-of-mark drawing, median ms per view over {res['frames_per_size']} sim frames")
-    for col in ("size", "proposals", "draw_marks", "draw_marks + highlight", "label_positions"):
+    table = Table(title=f"set-of-mark drawing, median CPU ms per view over {res['frames_per_size']} sim frames",
+                  caption="numbers: label_positions; layout shared: draw_marks on proposals already drawn once")
+    cols = {"numbers": "label_positions_ms", "draw_marks": "draw_marks_ms",
+            "+ highlight": "draw_marks_highlight_ms", "layout shared": "draw_marks_shared_layout_ms"}
+    table.add_column("size")
+    table.add_column("proposals", justify="right")
+    for col in cols:
         table.add_column(col, justify="right")
     for size, r in res["sizes"].items():
-        table.add_row(size, f"{r['proposals']:.1f}", f"{r['draw_marks_ms']:.2f}",
-                      f"{r['draw_marks_highlight_ms']:.2f}", f"{r['label_positions_ms']:.2f}")
+        table.add_row(size, f"{r['proposals']:.1f}", *(f"{r[k]:.2f}" for k in cols.values()))
     console.print(table)

@@ -1,4 +1,4 @@
-"""`obeyed episodes list`, `obeyed episodes check`."""
+"""`obeyed episodes list`, `obeyed episodes check`, `obeyed bench record`."""
 
 from __future__ import annotations
 
@@ -57,6 +57,18 @@ def cmd_episodes_check(args: argparse.Namespace) -> int:
     return 0 if report.ok or report.recovered else 1
 
 
+def cmd_bench_record(args: argparse.Namespace) -> int:
+    from obeyed_core.record.bench import bench_record, print_record_table
+
+    if not 1 <= args.steps <= 200 or not 1 <= args.repeats <= 20:
+        raise common.CliError("--steps must lie in 1..200 and --repeats in 1..20")
+    sizes = [common.parse_size(s) for s in args.sizes.split(",")]
+    res = bench_record(sizes=sizes, n=args.steps, repeats=args.repeats)
+    print_record_table(res, common.stderr_console())
+    common.json_line({"step_ms": {size: ms["step (add_step)"] for size, ms in res["ms"].items()}, **res})
+    return 0
+
+
 def register(commands: Commands) -> None:
     p = commands.add("list", cmd_episodes_list, group="episodes", help="the catalog of a folder of episodes")
     p.add_argument("dir", nargs="?", default="episodes")
@@ -64,3 +76,9 @@ def register(commands: Commands) -> None:
                      help="validate an episode file; --recover rebuilds what a crash left")
     p.add_argument("file")
     p.add_argument("--recover", action="store_true", help="write a valid .mcap from a crashed .mcap.part")
+
+    p = commands.add("record", cmd_bench_record, group="bench",
+                     help="CPU ms of recording one step of both views, per encoding stage (medians)")
+    p.add_argument("--sizes", default="360x270,720x540")
+    p.add_argument("--steps", type=int, default=8, help="grounded expert steps per size")
+    p.add_argument("--repeats", type=int, default=3, help="times each step is encoded")

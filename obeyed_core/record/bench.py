@@ -7,7 +7,8 @@ first, so that only the recorder is measured. Times are CPU time of this process
 CPU that competes with the simulation; on a shared machine wall time mostly measures other processes).
 
 Stage rows are each encoder timed on its own over both views; "step" is `EpisodeRecorder.add_step`
-writing the whole step to an MCAP file (the stages plus JSON, chunking and zstd).
+writing the whole step to an MCAP file (the stages plus JSON, chunking and zstd); the last row is
+that file's size per step.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ DEFAULT_SIZES: tuple[tuple[int, int], ...] = ((360, 270), (720, 540))
 BENCH_PROTOCOL, BENCH_K, BENCH_SEED = "distractors", 7, 0
 
 _Step = tuple[Observation, GroundedObservation]
+#: Not a time: the finished file's size over its steps (what a faster but weaker compression costs).
+FILE_ROW = "file kB per step"
 
 
 def _depth(o: Observation, v: View) -> np.ndarray:
@@ -93,6 +96,7 @@ def time_steps(steps: Sequence[_Step], repeats: int = 3) -> dict[str, float]:
     step's scheduler noise does not decide a row.
     """
     per: dict[str, list[float]] = {name: [] for name in (*_STAGES, "step (add_step)")}
+    sizes: list[float] = []
     with tempfile.TemporaryDirectory(prefix="obeyed-bench-record-") as tmp:
         for r in range(repeats):
             rec = EpisodeRecorder(Path(tmp) / f"bench{r}.mcap", {"source": "obeyed bench record"})
@@ -101,10 +105,11 @@ def time_steps(steps: Sequence[_Step], repeats: int = 3) -> dict[str, float]:
                 for name, fn in _STAGES.items():
                     per[name].append(sum(_cpu_ms(fn, obs, g, v) for v in VIEWS))
                 per["step (add_step)"].append(_cpu_ms(rec.add_step, 0.1 * (i + 1), obs, g))
-            rec.finish({"success": True})
+            sizes.append(rec.finish({"success": True}).stat().st_size / 1e3 / (len(steps) + 1))
     med = {name: statistics.median(v) for name, v in per.items()}
     encoders = sum(ms for name, ms in med.items() if not name.startswith(("  ", "step")))
-    return {**med, "json + mcap (step - encoders)": med["step (add_step)"] - encoders}
+    return {**med, "json + mcap (step - encoders)": med["step (add_step)"] - encoders,
+            FILE_ROW: statistics.median(sizes)}
 
 
 def bench_record(sizes: Sequence[tuple[int, int]] = DEFAULT_SIZES, n: int = 8, repeats: int = 3) -> dict[str, Any]:

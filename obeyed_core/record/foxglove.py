@@ -165,14 +165,28 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
-def encode_png(image: np.ndarray) -> bytes:
+#: PNG settings (zlib level, row filter, zlib strategy) per kind of image; all lossless, they differ only in
+#: CPU time and size, measured by `obeyed bench record` on grounded sim steps. The payload is zstd-chunked
+#: afterwards, so what counts is the size after zstd.
+#: Masked colour (the grounded image: mostly black, the rest smooth colorized depth): no row filter at zlib
+#: level 3, the strongest of zlib's fast levels; 2-3x faster than level 6 for ~1.5x the size after zstd.
+#: ("none" is both the fastest filter and the smallest output on these images: 2x faster, 3x smaller than
+#: libpng's default adaptive filter.)
+PNG_MASKED_RGB: tuple[int, int, int] = (3, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_STRATEGY_DEFAULT)
+#: Label images (a few flat regions of uint16 ids): the "up" filter turns every row inside a region into
+#: zeros and run-length deflate codes them; 2x faster than level 6 with no filter, about as small.
+PNG_LABELS: tuple[int, int, int] = (6, cv2.IMWRITE_PNG_FILTER_UP, cv2.IMWRITE_PNG_STRATEGY_RLE)
+
+
+def encode_png(image: np.ndarray, settings: tuple[int, int, int] = PNG_MASKED_RGB) -> bytes:
     """PNG of an RGB uint8 image or a single-channel uint8 / uint16 image (lossless).
 
-    No row filter: the PNGs written here (masked depth on black, label images) are mostly flat, where
-    "none" is both the fastest filter and the smallest output (2x faster, 3x smaller than the default).
+    `settings` = (zlib level, row filter, zlib strategy): PNG_MASKED_RGB or PNG_LABELS.
     """
     img = cv2.cvtColor(_rgb8(image), cv2.COLOR_RGB2BGR) if image.ndim == 3 else np.ascontiguousarray(image)
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 6, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    level, row_filter, strategy = settings
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_FILTER, row_filter,
+              cv2.IMWRITE_PNG_STRATEGY, strategy]
     ok, buf = cv2.imencode(".png", img, params)
     if not ok:
         raise ValueError("PNG encoding failed")
@@ -405,7 +419,7 @@ def encode_label_layers(masks: np.ndarray) -> list[bytes]:
     Proposal masks may overlap, which one label image cannot hold, so proposals are packed greedily into
     as few layers as keep every layer overlap-free (one layer in the common case). Lossless.
     """
-    return [encode_png(layer) for layer in pack_label_layers(masks)]
+    return [encode_png(layer, PNG_LABELS) for layer in pack_label_layers(masks)]
 
 
 def decode_label_layers(layers: list[bytes], n: int, height: int, width: int) -> np.ndarray:

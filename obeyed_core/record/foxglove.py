@@ -358,8 +358,18 @@ def _color(rgb: tuple[float, ...], a: float = 1.0) -> dict[str, float]:
 
 
 def _outline(mask: np.ndarray, max_points: int = 200) -> list[dict[str, float]]:
-    """Outer boundary of the largest component, simplified (Douglas-Peucker), at pixel centres."""
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    """Outer boundary of the largest component, simplified (Douglas-Peucker), at pixel centres.
+
+    Traced in the mask's bounding box grown by a pixel of background (the image edge stays the edge), which
+    gives the full-image contours point for point without a full-image copy and scan per proposal.
+    """
+    m = np.ascontiguousarray(mask, dtype=bool).view(np.uint8)
+    x, y, w, h = cv2.boundingRect(m)
+    if w == 0:
+        return []
+    x0, y0 = max(x - 1, 0), max(y - 1, 0)
+    crop = np.ascontiguousarray(m[y0 : y + h + 1, x0 : x + w + 1])
+    contours, _ = cv2.findContours(crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
     if not contours:
         return []
     c = max(contours, key=cv2.contourArea)

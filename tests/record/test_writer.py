@@ -161,6 +161,29 @@ def test_overlapping_proposal_masks_survive_losslessly() -> None:
     assert np.array_equal(back.masks, masks) and back.labels == p.labels and back.classes == p.classes
 
 
+def _full_frame_outline(mask: np.ndarray, max_points: int = 200) -> list[dict[str, float]]:
+    """The outline traced on the whole image: what the cropped tracing must give point for point."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return []
+    c = max(contours, key=cv2.contourArea)
+    eps = 1.0
+    poly = cv2.approxPolyDP(c, eps, True)
+    while len(poly) > max_points:
+        eps *= 1.5
+        poly = cv2.approxPolyDP(c, eps, True)
+    return [{"x": float(p[0][0]) + 0.5, "y": float(p[0][1]) + 0.5} for p in poly]
+
+
+def test_outlines_traced_in_the_bounding_box_equal_the_full_frame_ones() -> None:
+    rng = np.random.default_rng(3)
+    masks = [cv2.GaussianBlur(rng.random((40, 50)), (0, 0), 2) > t for t in np.linspace(0.45, 0.62, 40)]
+    masks += [np.ones((40, 50), bool), np.zeros((40, 50), bool), np.eye(40, 50, dtype=bool)]
+    assert sum(m[0].any() or m[:, -1].any() for m in masks) > 10  # blobs cut by the image edge
+    for m in masks:
+        assert fg._outline(m) == _full_frame_outline(m)
+
+
 def test_quaternions_round_trip() -> None:
     rng = np.random.default_rng(1)
     for _ in range(50):

@@ -161,12 +161,17 @@ def pack_label_layers(masks: np.ndarray) -> list[np.ndarray]:
     overlap-free: mask i goes to the first layer none of its pixels is taken in (first fit).
 
     Which layers a pixel is taken in is kept as a bitset per pixel, so placing a mask costs its own
-    pixels once, not a scan of every layer: 300 full-frame masks pack in linear time.
+    pixels once, not a scan of every layer: 300 full-frame masks pack in linear time. Disjoint masks (the
+    common case: one segmenter's instances) first try one layer written box by box, which gives the same
+    single layer without the full-image index work per mask.
     """
     masks = np.asarray(masks, bool)
     n = len(masks)
     if n > 65535:
         raise ValueError(f"{n} masks do not fit in uint16 labels")
+    single = _single_layer(masks) if n else None
+    if single is not None:
+        return [single]
     words = max(1, (n + 63) // 64)  # at most n layers
     taken = np.zeros((masks[0].size if n else 0, words), np.uint64)
     layers: list[np.ndarray] = []
@@ -179,6 +184,18 @@ def pack_label_layers(masks: np.ndarray) -> list[np.ndarray]:
         layers[layer].reshape(-1)[idx] = i + 1
         taken[idx, layer // 64] |= np.uint64(1) << np.uint64(layer % 64)
     return layers
+
+
+def _single_layer(masks: np.ndarray) -> np.ndarray | None:
+    """The one label image of pairwise disjoint masks, or None at the first overlap."""
+    layer = np.zeros(masks.shape[1:], np.uint16)
+    for i, mask in enumerate(masks):
+        x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask).view(np.uint8))
+        crop, labels = mask[y : y + h, x : x + w], layer[y : y + h, x : x + w]
+        if labels[crop].any():
+            return None
+        labels[crop] = i + 1
+    return layer
 
 
 def _first_free(used: np.ndarray) -> int:

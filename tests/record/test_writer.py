@@ -161,6 +161,25 @@ def test_overlapping_proposal_masks_survive_losslessly() -> None:
     assert np.array_equal(back.masks, masks) and back.labels == p.labels and back.classes == p.classes
 
 
+def test_disjoint_masks_pack_into_the_one_layer_first_fit_gives(monkeypatch: pytest.MonkeyPatch) -> None:
+    from obeyed_core import masks as masks_mod
+
+    rng = np.random.default_rng(5)
+    labels = rng.integers(0, 8, (30, 40))  # 7 disjoint masks tiling the image, label 0 left as background
+    labels[5, 5] = 3
+    masks = np.stack([labels == k for k in range(1, 8)] + [np.zeros((30, 40), bool)])  # and an empty one
+    masks[:, :, :2] = False  # two background columns at the left edge
+    fast = masks_mod.pack_label_layers(masks)
+    monkeypatch.setattr(masks_mod, "_single_layer", lambda m: None)
+    general = masks_mod.pack_label_layers(masks)
+    assert len(fast) == len(general) == 1 and np.array_equal(fast[0], general[0])
+    monkeypatch.undo()
+    assert np.array_equal(fg.decode_label_layers(fg.encode_label_layers(masks), 8, 30, 40), masks)
+    masks[7, 5, 5] = True  # the last mask now overlaps mask 3 in one pixel
+    layers = fg.encode_label_layers(masks)
+    assert len(layers) == 2 and np.array_equal(fg.decode_label_layers(layers, 8, 30, 40), masks)
+
+
 def _full_frame_outline(mask: np.ndarray, max_points: int = 200) -> list[dict[str, float]]:
     """The outline traced on the whole image: what the cropped tracing must give point for point."""
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)

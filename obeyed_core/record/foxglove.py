@@ -141,7 +141,8 @@ def validate(message: Any, sch: dict[str, Any], path: str = "$") -> list[str]:
 
 
 # --- encoding helpers ---------------------------------------------------------------------------------
-def b64(data: bytes) -> str:
+def b64(data: bytes | np.ndarray) -> str:
+    """Base64 of bytes or of a C-contiguous array's memory (no copy of the array first)."""
     return base64.b64encode(data).decode("ascii")
 
 
@@ -240,7 +241,8 @@ def to_json_bytes(msg: dict[str, Any]) -> bytes:
     if not isinstance(data, str) or len(data) < 4096:
         return json.dumps(msg, separators=(",", ":")).encode()
     head = json.dumps({**msg, "data": _PLACEHOLDER}, separators=(",", ":")).encode()
-    return head.replace(_PLACEHOLDER_JSON, b'"' + data.encode("ascii") + b'"', 1)
+    before, after = head.split(_PLACEHOLDER_JSON, 1)
+    return b"".join((before, b'"', data.encode("ascii"), b'"', after))  # one copy of the payload, not three
 
 
 # --- Foxglove messages --------------------------------------------------------------------------------
@@ -264,7 +266,7 @@ def raw_image(t_ns: int, frame_id: str, image: np.ndarray, encoding: str) -> dic
     h, w = arr.shape[:2]
     return {
         "timestamp": stamp(t_ns), "frame_id": frame_id, "width": int(w), "height": int(h),
-        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr.tobytes()),
+        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr),
     }  # fmt: skip
 
 

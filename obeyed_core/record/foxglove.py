@@ -141,8 +141,8 @@ def validate(message: Any, sch: dict[str, Any], path: str = "$") -> list[str]:
 
 
 # --- encoding helpers ---------------------------------------------------------------------------------
-def b64(data: bytes | np.ndarray) -> str:
-    """Base64 of bytes or of a C-contiguous array's memory (no copy of the array first)."""
+def b64(data: bytes | memoryview) -> str:
+    """Base64 of bytes or of a C-contiguous array's memory (`arr.data`: no copy of the array first)."""
     return base64.b64encode(data).decode("ascii")
 
 
@@ -266,7 +266,7 @@ def raw_image(t_ns: int, frame_id: str, image: np.ndarray, encoding: str) -> dic
     h, w = arr.shape[:2]
     return {
         "timestamp": stamp(t_ns), "frame_id": frame_id, "width": int(w), "height": int(h),
-        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr),
+        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr.data),
     }  # fmt: skip
 
 

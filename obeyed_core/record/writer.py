@@ -24,7 +24,7 @@ Every per-step message has the same log time, so step i is the i-th /joint_state
 given here, written first), "outcome", "segmentation" (the last id map) and "series" (joint and action time
 series for plots) at finish.
 
-Size: a 30 s, 10 Hz episode of two 720x540 views is ~60 MB with zstd chunks (~100 MB with lz4): JPEG
+Size: a 30 s, 10 Hz episode of two 720x540 views is ~62 MB with zstd chunks (~100 MB with lz4): JPEG
 colour, 16-bit millimetre depth, PNG for the mostly black grounded images and the mask labels. Depth and
 segmentation stay foxglove.RawImage 16UC1, which Foxglove colour-maps, although 16-bit PNG would be
 smaller: Foxglove decodes CompressedImage through the browser, which drops 16-bit PNGs to 8 bits. Chunk

@@ -170,12 +170,12 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
 #: CPU time and size, measured by `obeyed bench record` on grounded sim steps. The payload is zstd-chunked
 #: afterwards, so what counts is the size after zstd.
 #: Masked colour (the grounded image: mostly black, the rest smooth colorized depth): no row filter at zlib
-#: level 3, the strongest of zlib's fast levels; 2-3x faster than level 6 for ~1.5x the size after zstd.
+#: level 3, the strongest of zlib's fast levels; 2-3x faster than level 6 for 1.5-1.7x the size after zstd.
 #: ("none" is both the fastest filter and the smallest output on these images: 2x faster, 3x smaller than
 #: libpng's default adaptive filter.)
 PNG_MASKED_RGB: tuple[int, int, int] = (3, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_STRATEGY_DEFAULT)
 #: Label images (a few flat regions of uint16 ids): the "up" filter turns every row inside a region into
-#: zeros and run-length deflate codes them; 2x faster than level 6 with no filter, about as small.
+#: zeros and run-length deflate codes them; 2x faster than level 6 with no filter, 7-20 % larger.
 PNG_LABELS: tuple[int, int, int] = (6, cv2.IMWRITE_PNG_FILTER_UP, cv2.IMWRITE_PNG_STRATEGY_RLE)
 
 

@@ -141,7 +141,8 @@ def validate(message: Any, sch: dict[str, Any], path: str = "$") -> list[str]:
 
 
 # --- encoding helpers ---------------------------------------------------------------------------------
-def b64(data: bytes) -> str:
+def b64(data: bytes | memoryview) -> str:
+    """Base64 of bytes or of a C-contiguous array's memory (`arr.data`: no copy of the array first)."""
     return base64.b64encode(data).decode("ascii")
 
 
@@ -165,14 +166,28 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
-def encode_png(image: np.ndarray) -> bytes:
+#: PNG settings (zlib level, row filter, zlib strategy) per kind of image; all lossless, they differ only in
+#: CPU time and size, measured by `obeyed bench record` on grounded sim steps. The payload is zstd-chunked
+#: afterwards, so what counts is the size after zstd.
+#: Masked colour (the grounded image: mostly black, the rest smooth colorized depth): no row filter at zlib
+#: level 3, the strongest of zlib's fast levels; 2-3x faster than level 6 for 1.5-1.7x the size after zstd.
+#: ("none" is both the fastest filter and the smallest output on these images: 2x faster, 3x smaller than
+#: libpng's default adaptive filter.)
+PNG_MASKED_RGB: tuple[int, int, int] = (3, cv2.IMWRITE_PNG_FILTER_NONE, cv2.IMWRITE_PNG_STRATEGY_DEFAULT)
+#: Label images (a few flat regions of uint16 ids): the "up" filter turns every row inside a region into
+#: zeros and run-length deflate codes them; 2x faster than level 6 with no filter, 7-20 % larger.
+PNG_LABELS: tuple[int, int, int] = (6, cv2.IMWRITE_PNG_FILTER_UP, cv2.IMWRITE_PNG_STRATEGY_RLE)
+
+
+def encode_png(image: np.ndarray, settings: tuple[int, int, int] = PNG_MASKED_RGB) -> bytes:
     """PNG of an RGB uint8 image or a single-channel uint8 / uint16 image (lossless).
 
-    No row filter: the PNGs written here (masked depth on black, label images) are mostly flat, where
-    "none" is both the fastest filter and the smallest output (2x faster, 3x smaller than the default).
+    `settings` = (zlib level, row filter, zlib strategy): PNG_MASKED_RGB or PNG_LABELS.
     """
     img = cv2.cvtColor(_rgb8(image), cv2.COLOR_RGB2BGR) if image.ndim == 3 else np.ascontiguousarray(image)
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 6, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    level, row_filter, strategy = settings
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_FILTER, row_filter,
+              cv2.IMWRITE_PNG_STRATEGY, strategy]
     ok, buf = cv2.imencode(".png", img, params)
     if not ok:
         raise ValueError("PNG encoding failed")
@@ -226,7 +241,8 @@ def to_json_bytes(msg: dict[str, Any]) -> bytes:
     if not isinstance(data, str) or len(data) < 4096:
         return json.dumps(msg, separators=(",", ":")).encode()
     head = json.dumps({**msg, "data": _PLACEHOLDER}, separators=(",", ":")).encode()
-    return head.replace(_PLACEHOLDER_JSON, b'"' + data.encode("ascii") + b'"', 1)
+    before, after = head.split(_PLACEHOLDER_JSON, 1)
+    return b"".join((before, b'"', data.encode("ascii"), b'"', after))  # one copy of the payload, not three
 
 
 # --- Foxglove messages --------------------------------------------------------------------------------
@@ -250,7 +266,7 @@ def raw_image(t_ns: int, frame_id: str, image: np.ndarray, encoding: str) -> dic
     h, w = arr.shape[:2]
     return {
         "timestamp": stamp(t_ns), "frame_id": frame_id, "width": int(w), "height": int(h),
-        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr.tobytes()),
+        "encoding": encoding, "step": int(w * channels * dtype.itemsize), "data": b64(arr.data),
     }  # fmt: skip
 
 
@@ -344,8 +360,18 @@ def _color(rgb: tuple[float, ...], a: float = 1.0) -> dict[str, float]:
 
 
 def _outline(mask: np.ndarray, max_points: int = 200) -> list[dict[str, float]]:
-    """Outer boundary of the largest component, simplified (Douglas-Peucker), at pixel centres."""
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    """Outer boundary of the largest component, simplified (Douglas-Peucker), at pixel centres.
+
+    Traced in the mask's bounding box grown by a pixel of background (the image edge stays the edge), which
+    gives the full-image contours point for point without a full-image copy and scan per proposal.
+    """
+    m = np.ascontiguousarray(mask, dtype=bool).view(np.uint8)
+    x, y, w, h = cv2.boundingRect(m)
+    if w == 0:
+        return []
+    x0, y0 = max(x - 1, 0), max(y - 1, 0)
+    crop = np.ascontiguousarray(m[y0 : y + h + 1, x0 : x + w + 1])
+    contours, _ = cv2.findContours(crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
     if not contours:
         return []
     c = max(contours, key=cv2.contourArea)
@@ -405,7 +431,7 @@ def encode_label_layers(masks: np.ndarray) -> list[bytes]:
     Proposal masks may overlap, which one label image cannot hold, so proposals are packed greedily into
     as few layers as keep every layer overlap-free (one layer in the common case). Lossless.
     """
-    return [encode_png(layer) for layer in pack_label_layers(masks)]
+    return [encode_png(layer, PNG_LABELS) for layer in pack_label_layers(masks)]
 
 
 def decode_label_layers(layers: list[bytes], n: int, height: int, width: int) -> np.ndarray:

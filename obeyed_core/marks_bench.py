@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from obeyed_core.benchtime import median_ms
 from obeyed_core.marks import draw_marks, label_positions
 from obeyed_core.segment.sim import SimSegmenter
 from obeyed_core.types import VIEWS, Proposals
@@ -53,19 +54,10 @@ def capture(sizes: Sequence[tuple[int, int]], steps: Sequence[int] = CAPTURE_STE
     return out
 
 
-def _median_ms(fn: Callable[[], Any], n: int) -> float:
-    fn()  # warm-up: first-call allocations
-    ts = []
-    for _ in range(n):
-        t0 = time.process_time()
-        fn()
-        ts.append(time.process_time() - t0)
-    return float(np.median(ts) * 1000.0)
-
-
 def _per_view_ms(frames: list[Sample], fn: Callable[[np.ndarray, Proposals], Any], n: int) -> float:
     """Median ms of `fn` over all of `frames`, divided by their number."""
-    return _median_ms(lambda: [fn(rgb, p) for rgb, p in frames], n) / len(frames)
+    return median_ms(lambda: [fn(rgb, p) for rgb, p in frames], n, warmup=1,  # first-call allocations
+                     clock=time.process_time) / len(frames)
 
 
 def bench_marks(sizes: Sequence[tuple[int, int]] = DEFAULT_SIZES, n: int = 30) -> dict[str, Any]:

@@ -9,11 +9,12 @@ first frame of a process costs ~10 s of pipeline compilation (docs/platform-note
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from obeyed_core.benchtime import median_ms
 from obeyed_core.sim.expert import ScriptedExpert
 from obeyed_core.sim.scenarios import Scenario, sample_scenario
 from obeyed_core.sim.world import Shader, SimWorld, WorldConfig
@@ -22,17 +23,6 @@ DEFAULT_SIZES: tuple[tuple[int, int], ...] = ((720, 540), (360, 270))
 WARMUP = 3
 #: The scene measured: the heaviest distractor level (7 distractors + target), a fixed seed.
 BENCH_PROTOCOL, BENCH_K, BENCH_SEED = "distractors", 7, 0
-
-
-def _median_ms(fn: Callable[[], Any], n: int, warmup: int = WARMUP) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1000.0)
 
 
 def _physics_ms(world: SimWorld, scenario: Scenario) -> float:
@@ -77,7 +67,7 @@ def bench_sim(
     for w, h in sizes:
         world.set_camera_size(w, h)
         world.render()  # a new camera's first frame pays its own set-up
-        render[f"{w}x{h}"] = _median_ms(world.render, n)
+        render[f"{w}x{h}"] = median_ms(world.render, n, warmup=WARMUP)
         stages[f"{w}x{h}"] = _render_stages_ms(world, n)
     return {"physics_step_ms": physics, "render_two_cameras_ms": render, "render_stages_ms": stages,
             "shader": world.config.shader}

@@ -7,10 +7,11 @@ time mostly measures the other processes). The target is < 50 ms at 50,000 chara
 
 from __future__ import annotations
 
-import statistics
 import time
+from functools import partial
 from typing import Any
 
+from obeyed_core.benchtime import median_ms
 from obeyed_core.vlm.parse import parse_names, parse_selection
 
 #: Units a looping model repeats, and the shapes that were quadratic before (stars, spaces, open braces).
@@ -19,21 +20,12 @@ UNITS = ("*", " ", "{", "[", "'", '"', "{a", "a ", "a:", "{x,", "x\n", "- *", "1
 NAMES = ["ketchup bottle", "grey bin"]
 
 
-def _median_ms(fn, repeats: int) -> float:  # noqa: ANN001
-    times = []
-    for _ in range(repeats):
-        t = time.thread_time()
-        fn()
-        times.append((time.thread_time() - t) * 1e3)
-    return statistics.median(times)
-
-
 def bench_parse(chars: int = 50_000, repeats: int = 5) -> dict:
     rows: list[dict[str, Any]] = []
     for unit in UNITS:
         text = (unit * (chars // len(unit) + 1))[:chars]
-        sel = _median_ms(lambda t=text: parse_selection(t, NAMES, range(1, 13)), repeats)
-        names = _median_ms(lambda t=text: parse_names(t), repeats)
+        sel = median_ms(partial(parse_selection, text, NAMES, range(1, 13)), repeats, clock=time.thread_time)
+        names = median_ms(partial(parse_names, text), repeats, clock=time.thread_time)
         rows.append({"unit": unit, "selection_ms": round(sel, 2), "names_ms": round(names, 2)})
     worst = max(max(r["selection_ms"], r["names_ms"]) for r in rows)
     return {"chars": chars, "repeats": repeats, "rows": rows, "worst_ms": round(worst, 2)}

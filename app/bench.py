@@ -51,7 +51,7 @@ def _ran_throughout(before: dict, after: dict) -> bool:
 def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0,
                  scene_rate: str | None = None) -> dict:
     from app.gui_values import set_value
-    from app.live import DEFAULT_SCENE_RATE, SCENE_RATES
+    from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
     from app.studio import run_studio
 
     scene_rate = DEFAULT_SCENE_RATE if scene_rate is None else scene_rate

@@ -8,6 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
 from obeyed_core.cli import common
 from obeyed_core.cli.registry import Commands
 
@@ -114,9 +115,9 @@ def register(commands: Commands) -> None:
     p.add_argument("--size", default="360x270")
     p.add_argument("--windows", type=int, default=3)
     p.add_argument("--seconds", type=float, default=5.0)
-    p.add_argument("--scene-rate", default=None, metavar="RATE",
-                   help='the "3D view rate" during the run: "10 Hz", "5 Hz", "2 Hz", "1 Hz" (the studio\'s '
-                        'default) or "off"')
+    p.add_argument("--scene-rate", default=DEFAULT_SCENE_RATE, choices=tuple(SCENE_RATES), metavar="RATE",
+                   help=f'the "3D view rate" during the run: {", ".join(map(repr, SCENE_RATES))} (default '
+                        f'{DEFAULT_SCENE_RATE!r}, the studio\'s)')
 
     p = commands.add("grounding", cmd_serve_grounding, group="serve",
                      help="the grounding module as an HTTP service (OpenAPI at /docs)")

@@ -2,7 +2,7 @@
 
 A display thread waits for the session's snapshots and pushes every one to the browser as both camera
 images (JPEG at camera resolution, the operator's chosen layer each); the 3D robot, objects, frusta and
-grounded point cloud at the "3D view rate" (see SCENE_RATES for why it is low by default), and the status
+grounded point cloud at the "3D view rate" (see `app.scene_rates` for why it is low by default), and the status
 text twice a second. It never touches the world; every button goes through `LiveSession`'s command queue.
 """
 
@@ -20,6 +20,7 @@ import viser
 from app.gui_values import set_value
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_layer
 from app.scene3d import Scene3D, grounded_cloud
+from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
 from app.teleop_tab import TeleopTab
 from app.views import CameraViews
@@ -36,11 +37,6 @@ from obeyed_core.sim.scenarios import (
 from obeyed_core.types import VIEWS, View
 
 JPEG_QUALITY = 80
-#: 3D view update rates the operator can pick. Each 3D update makes the browser redraw for ~250 ms (viser's
-#: settle window); in headless software WebGL a redraw takes ~120 ms of the page's only thread, so more than
-#: ~2 updates a second starve the camera streams there. With a GPU, pick 10 Hz.
-SCENE_RATES: dict[str, float] = {"10 Hz": 10.0, "5 Hz": 5.0, "2 Hz": 2.0, "1 Hz": 1.0, "off": 0.0}
-DEFAULT_SCENE_RATE = "1 Hz"
 DRAG_SCENE_RATE = 5.0  # while the operator drags the gizmo or the arm is moving to a teleop goal
 CLOUD_EVERY = 2  # 3D updates between point-cloud updates
 STATUS_PERIOD_S = 0.5  # status text refresh

@@ -49,14 +49,18 @@ def _ran_throughout(before: dict, after: dict) -> bool:
 
 
 def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0,
-                 scene_rate: str | None = None) -> dict:
+                 scene_rate: str | None = None, layout: str | None = None) -> dict:
     from app.gui_values import set_value
-    from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
     from app.studio import run_studio
+    from app.view_settings import DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
 
     scene_rate = DEFAULT_SCENE_RATE if scene_rate is None else scene_rate
     if scene_rate not in SCENE_RATES:
         raise ValueError(f"unknown 3D view rate {scene_rate!r}; expected one of {tuple(SCENE_RATES)}")
+    layout = DEFAULT_LAYOUT if layout is None else layout
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
+    pair = layout == "cameras"
 
     with tempfile.TemporaryDirectory(prefix="obeyed-bench-") as tmp:
         studio = run_studio(host="127.0.0.1", port=free_port(), api_port=free_port(), size=size,
@@ -70,6 +74,9 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
                     live_image(pg, v).wait_for(timeout=90_000)
                 with contextlib.suppress(Exception):
                     pg.locator("#webgl-software-rendering button").click(timeout=10_000)
+                if layout != DEFAULT_LAYOUT:
+                    pg.get_by_role("button", name=layout, exact=True).click()
+                    live_image(pg, "Base", pair=pair).wait_for(timeout=30_000)
                 pg.get_by_role("button", name="run", exact=True).click()
                 time.sleep(1.5)
                 rates: dict[str, list[float]] = {"base": [], "wrist": []}
@@ -80,7 +87,8 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
                     if before.get("mode") != "running":
                         _restart(pg)
                         continue
-                    times = record_src_changes(pg, [live_image(pg, "Base"), live_image(pg, "Wrist")], seconds)
+                    times = record_src_changes(pg, [live_image(pg, v, pair=pair) for v in ("Base", "Wrist")],
+                                               seconds)
                     after = _api(f"{studio.api_url}/api/status")
                     if not _ran_throughout(before, after):
                         discarded += 1
@@ -95,14 +103,14 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
     return {"base_hz": float(np.median(rates["base"])), "wrist_hz": float(np.median(rates["wrist"])),
             "windows": {k: [round(x, 2) for x in v] for k, v in rates.items()},
             "studio_side_hz": server[-1] if server else {}, "size": f"{size[0]}x{size[1]}", "seconds": seconds,
-            "scene_rate": scene_rate, "discarded_windows": discarded}
+            "scene_rate": scene_rate, "layout": layout, "discarded_windows": discarded}
 
 
 def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
     from rich.table import Table
 
     t = Table(title=f"studio live stream in headless Chromium ({res['size']} cameras, expert running, "
-                    f"3D view rate {res['scene_rate']})")
+                    f"3D view rate {res['scene_rate']}, layout {res.get('layout', 'cameras + 3D')})")
     for col in ("view", "median Hz", "windows (Hz)", "target", "ratio"):
         t.add_column(col, justify="right")
     for v in ("base", "wrist"):

@@ -55,12 +55,15 @@ def chromium_context() -> Iterator[Any]:
         shutil.rmtree(profile, ignore_errors=True)
 
 
-def live_image(pg: Any, view: str) -> Any:
+def live_image(pg: Any, view: str, *, pair: bool = False) -> Any:
     """The <img> of a big camera view ("Base" / "Wrist"): the first (base) or second (wrist) image after the
-    camera panel's tab title "base + wrist cameras" (text nothing else on the page shows)."""
+    camera panel's tab title "base + wrist cameras" (text nothing else on the page shows). With `pair` (the
+    "cameras" layout) both views are the one image after "base | wrist cameras"."""
     v = view.lower()
     if v not in VIEWS:
         raise ValueError(f"unknown view {view!r}; expected one of {VIEWS}")
+    if pair:
+        return pg.locator(f"xpath=//*[text()='{panel_title(VIEWS, 'row')}']/following::img[1]")
     return pg.locator(f"xpath=//*[text()='{panel_title(VIEWS)}']/following::img[{VIEWS.index(v) + 1}]")
 
 

@@ -8,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
+from app.view_settings import DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
 from obeyed_core.cli import common
 from obeyed_core.cli.registry import Commands
 
@@ -55,9 +55,9 @@ def cmd_bench_studio(args: argparse.Namespace) -> int:
     from app.bench import bench_studio, print_studio_table
 
     res = bench_studio(size=common.parse_size(args.size), windows=args.windows, seconds=args.seconds,
-                       scene_rate=args.scene_rate)
+                       scene_rate=args.scene_rate, layout=args.layout)
     print_studio_table(res, common.stderr_console())
-    common.json_line({k: res[k] for k in ("base_hz", "wrist_hz", "studio_side_hz", "size", "scene_rate")})
+    common.json_line({k: res[k] for k in ("base_hz", "wrist_hz", "studio_side_hz", "size", "scene_rate", "layout")})
     return 0
 
 
@@ -118,6 +118,9 @@ def register(commands: Commands) -> None:
     p.add_argument("--scene-rate", default=DEFAULT_SCENE_RATE, choices=tuple(SCENE_RATES), metavar="RATE",
                    help=f'the "3D view rate" during the run: {", ".join(map(repr, SCENE_RATES))} (default '
                         f'{DEFAULT_SCENE_RATE!r}, the studio\'s)')
+    p.add_argument("--layout", default=DEFAULT_LAYOUT, choices=LAYOUTS, metavar="LAYOUT",
+                   help=f'the camera layout during the run: {", ".join(map(repr, LAYOUTS))} (default '
+                        f'{DEFAULT_LAYOUT!r}, the studio\'s)')
 
     p = commands.add("grounding", cmd_serve_grounding, group="serve",
                      help="the grounding module as an HTTP service (OpenAPI at /docs)")

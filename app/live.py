@@ -2,7 +2,7 @@
 
 A display thread waits for the session's snapshots and pushes every one to the browser as both camera
 images (JPEG at camera resolution, the operator's chosen layer each); the 3D robot, objects, frusta and
-grounded point cloud at the "3D view rate" (see `app.scene_rates` for why it is low by default), and the status
+grounded point cloud at the "3D view rate" (see `app.view_settings` for why it is low by default), and the status
 text twice a second. It never touches the world; every button goes through `LiveSession`'s command queue.
 """
 
@@ -20,9 +20,9 @@ import viser
 from app.gui_values import set_value
 from app.layers import LABEL_TO_LAYER, LAYER_LABELS, Layer, ViewLayers, render_layer
 from app.scene3d import Scene3D, grounded_cloud
-from app.scene_rates import DEFAULT_SCENE_RATE, SCENE_RATES
 from app.session import LiveSession, RateMeter, ScenarioChoice, Snapshot
 from app.teleop_tab import TeleopTab
+from app.view_settings import DEFAULT_SCENE_RATE, SCENE_RATES
 from app.views import CameraViews
 from obeyed_core.episode.meta import Outcome
 from obeyed_core.sim.objects import BACKGROUNDS

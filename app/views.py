@@ -8,6 +8,12 @@ operator picks is kept in that browser's localStorage (viser's `client.local_sto
 reconnects. Clicking a view's "enlarge" control shows that view alone, as large as the window allows; "both"
 brings the pair back.
 
+The "cameras" layout is for browsers without a GPU. There viser's 3D canvas is drawn in software, about half a
+second of CPU per full-size frame, and viser redraws it at least once a second even when nothing changes (its
+render heartbeat), which no server setting turns off; the cost goes with the canvas's pixels. So that layout
+shrinks the 3D view to a strip and shows both views in one image, side by side or stacked, whichever makes
+them larger.
+
 Frames come from one source at a time: the live display loop, or the rollout browser while it replays an
 episode ("REPLAY: <episode>" stacked above each frame). Live frames pushed during a replay are dropped, so
 leaving the replay restores the live stream with the next snapshot.
@@ -25,13 +31,9 @@ import numpy as np
 import viser
 
 from app.layers import caption_strip
+from app.view_settings import DEFAULT_LAYOUT, LAYOUTS
 from obeyed_core.types import VIEWS, View
 
-#: Layouts the operator picks from: both views stacked, as large as the window height allows, beside a
-#: smaller 3D view; or the 3D view large beside small camera views. (Side-by-side docked panels are not
-#: offered: viser 1.1.1 splits a two-column left region unevenly, whatever width is sent.)
-LAYOUTS = ("cameras + 3D", "3D")
-DEFAULT_LAYOUT = "cameras + 3D"
 FOCUS = ("both", "base", "wrist")
 STORAGE_KEY = "obeyed.studio.layout"
 CONTROL_PANEL_WIDTH = 430  # px: the control panel docked right (studio.py)
@@ -46,16 +48,24 @@ PANEL_PAD_W = 24  # px: panel padding beside the image
 MIN_3D_W = 240  # px: the 3D view keeps at least this much beside the cameras
 SMALL_VIEW_W = 300  # px: each view in the "3D" layout
 MIN_VIEW_W = 240
+#: px: viser 1.1.1 never narrows its 3D canvas below this (its dock's MIN_CANVAS_PX): when the docks ask for
+#: more, it narrows both docks instead, and the canvas size then no longer tells the window's width.
+MIN_CANVAS_W = 120
+STRIP_3D_W = 160  # px: the 3D canvas in the "cameras" layout, clear of that minimum so reports stay exact
+PAIR_GAP = 8  # px: between the two views of the "cameras" layout's one image
 JPEG_QUALITY = 80
 PAD_GREY = 24
 DEFAULT_WINDOW = (1600, 1000)  # until the browser reports its canvas size
+SQUEEZED_WINDOW_W = 1280  # px: the window width assumed after viser squeezed the docks (see `_window_of`)
 REPLAY_COLOR = (200, 90, 10)
 
 
-def panel_title(shown: tuple[View, ...]) -> str:
+def panel_title(shown: tuple[View, ...], pair: str = "") -> str:
     """The camera panel's tab title: browser tests and `obeyed bench studio` find each view's <img> by it
     (viser gives a GUI image no alt text or id), so it must be text nothing else on the page shows: the 3D
     view's frustum labels already read "base camera" and "wrist camera"."""
+    if pair:
+        return " | ".join(shown) + " cameras"
     return " + ".join(shown) + " cameras" if len(shown) > 1 else f"{shown[0]} camera (enlarged)"
 
 
@@ -67,6 +77,8 @@ class Placement:
     shown: tuple[View, ...]
     region_w: int
     view_w: int
+    #: "" for one image per view; "row" or "column" for both views in one image (the "cameras" layout).
+    pair: str = ""
 
 
 def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -> Placement:
@@ -82,6 +94,8 @@ def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -
     win_w, win_h = window
     free_w = max(2 * MIN_VIEW_W, win_w - CONTROL_PANEL_WIDTH - PANEL_PAD_W)  # left of the controls
     keep_3d = MIN_3D_W
+    if layout == "cameras":
+        return _cameras_placement(focus, win_w, win_h, aspect)
     if focus != "both":  # one view alone, as large as the window allows
         w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - IMAGE_PAD_H) / aspect))
         return Placement((focus,), max(MIN_VIEW_W, w) + PANEL_PAD_W, max(MIN_VIEW_W, w))  # type: ignore[arg-type]
@@ -89,6 +103,31 @@ def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -
         return Placement(VIEWS, SMALL_VIEW_W + PANEL_PAD_W, SMALL_VIEW_W)
     w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - 2 * IMAGE_PAD_H) / (2 * aspect)))
     return Placement(VIEWS, max(MIN_VIEW_W, w) + PANEL_PAD_W, max(MIN_VIEW_W, w))
+
+
+def _cameras_placement(focus: str, win_w: int, win_h: int, aspect: float) -> Placement:
+    """The "cameras" layout: the left region takes all the width viser gives up (the 3D canvas keeps its
+    minimal strip) and shows both views in one image, in a row or a column, whichever is larger (or the
+    enlarged view alone)."""
+    region_w = max(2 * MIN_VIEW_W + PAIR_GAP + PANEL_PAD_W, win_w - RIGHT_DOCK_W - STRIP_3D_W)
+    free_w, free_h = region_w - PANEL_PAD_W, win_h - PANEL_CHROME_H - IMAGE_PAD_H
+    if focus != "both":
+        return Placement((focus,), region_w, max(MIN_VIEW_W, min(free_w, int(free_h / aspect))))  # type: ignore[arg-type]
+    row = min((free_w - PAIR_GAP) // 2, int(free_h / aspect))
+    column = min(free_w, int((free_h - PAIR_GAP) / (2 * aspect)))
+    pair, w = ("row", row) if row >= column else ("column", column)
+    return Placement(VIEWS, region_w, max(MIN_VIEW_W, w), pair)
+
+
+def pair_image(a: np.ndarray, b: np.ndarray, pair: str) -> np.ndarray:
+    """Two equal-size view frames in one image, `pair` "row" (side by side) or "column", a dark gap between."""
+    if pair == "row":
+        gap = np.full((a.shape[0], PAIR_GAP, 3), PAD_GREY, np.uint8)
+        return np.hstack([a, gap, b])
+    if pair == "column":
+        gap = np.full((PAIR_GAP, a.shape[1], 3), PAD_GREY, np.uint8)
+        return np.vstack([a, gap, b])
+    raise ValueError(f"unknown pair arrangement {pair!r}; expected 'row' or 'column'")
 
 
 def fit_box(img: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -127,6 +166,7 @@ class ClientViews:
     canvas: tuple[int, int] = (1, 1)  # the canvas size the browser last reported at full resolution
     panels: list[viser.PanelHandle] = field(default_factory=list)
     images: dict[View, viser.GuiImageHandle] = field(default_factory=dict)
+    pair: viser.GuiImageHandle | None = None  # both views in one image (the "cameras" layout)
     controls: tuple[viser.GuiButtonGroupHandle, viser.GuiButtonGroupHandle] | None = None
     changed_at: float = 0.0  # time.monotonic() of the last panel width change
     recheck: threading.Timer | None = None  # re-reads the canvas once the last width change has settled
@@ -194,6 +234,11 @@ class CameraViews:
             return cv.window
         cv.canvas = (cw, ch)
         left = cv.placed.region_w if cv.placed is not None else 0
+        if left and cw < (MIN_CANVAS_W + STRIP_3D_W) // 2:
+            # viser squeezed the docks to keep its minimal canvas: the window is narrower than the docks asked
+            # for, by an unknown amount. Fall back to the smallest window the views are laid out for; the
+            # canvas then widens, and its next report tells the width.
+            return SQUEEZED_WINDOW_W, ch
         return cw + left + RIGHT_DOCK_W, ch
 
     def _resized(self, cv: ClientViews) -> None:
@@ -202,15 +247,18 @@ class CameraViews:
         with self._lock:
             wait = cv.changed_at + SETTLE_S - time.monotonic()
             if wait > 0:
-                if cv.recheck is None:
-                    cv.recheck = threading.Timer(wait, self._recheck, (cv,))
-                    cv.recheck.daemon = True
-                    cv.recheck.start()
+                self._recheck_after(cv, wait)
                 return
             win = self._window_of(cv)
             if abs(win[0] - cv.window[0]) > 24 or abs(win[1] - cv.window[1]) > 24:
                 cv.window = win
                 self._apply(cv)
+
+    def _recheck_after(self, cv: ClientViews, wait: float) -> None:
+        if cv.recheck is None:
+            cv.recheck = threading.Timer(wait, self._recheck, (cv,))
+            cv.recheck.daemon = True
+            cv.recheck.start()
 
     def _recheck(self, cv: ClientViews) -> None:
         with self._lock:
@@ -242,12 +290,13 @@ class CameraViews:
             if p == cv.placed and cv.panels:
                 return
             cv.changed_at = time.monotonic()
-            if cv.placed is not None and cv.placed.shown == p.shown and cv.panels:
+            if cv.placed is not None and (cv.placed.shown, cv.placed.pair) == (p.shown, p.pair) and cv.panels:
                 if p.region_w != cv.placed.region_w:
                     cv.panels[0].set_width(p.region_w)
                 cv.placed = p
                 for view, handle in cv.images.items():
                     self._send(handle, self._last[view], p.view_w, {})
+                self._send_pair(cv, {})
                 return
             self._rebuild(cv, p)
 
@@ -257,11 +306,14 @@ class CameraViews:
             for panel in cv.panels:
                 with contextlib.suppress(Exception):
                     panel.remove()
-            cv.panels, cv.images, cv.placed = [], {}, p
+            cv.panels, cv.images, cv.pair, cv.placed = [], {}, None, p
             gui = cv.client.gui
             panel = gui.add_panel()
-            with panel.add_tab(panel_title(p.shown), viser.Icon.CAMERA):
-                for view in p.shown:
+            with panel.add_tab(panel_title(p.shown, p.pair), viser.Icon.CAMERA):
+                if p.pair:
+                    cv.pair = gui.add_image(self._pair_of(p, {}), label=None, format="jpeg",
+                                            jpeg_quality=JPEG_QUALITY)
+                for view in p.shown if not p.pair else ():
                     cv.images[view] = gui.add_image(fit_box(self._last[view], *self._box(p.view_w)), label=None,
                                                     format="jpeg", jpeg_quality=JPEG_QUALITY)
             panel.dock_left()
@@ -298,6 +350,23 @@ class CameraViews:
         with contextlib.suppress(Exception):  # a browser closing mid-update
             handle.image = resized[view_w]
 
+    def _pair_of(self, p: Placement, made: dict[tuple[int, str], np.ndarray]) -> np.ndarray:
+        """Both views' latest frames in one image for placement `p` (`made`: the images already built for this
+        frame, by width and arrangement, shared by the browsers)."""
+        key = (p.view_w, p.pair)
+        if key not in made:
+            box = self._box(p.view_w)
+            base, wrist = (fit_box(self._last[v], *box) for v in VIEWS)
+            made[key] = pair_image(base, wrist, p.pair)
+        return made[key]
+
+    def _send_pair(self, cv: ClientViews, made: dict[tuple[int, str], np.ndarray]) -> None:
+        if cv.pair is None or cv.placed is None or not cv.placed.pair:
+            return
+        img = self._pair_of(cv.placed, made)
+        with contextlib.suppress(Exception):  # a browser closing mid-update
+            cv.pair.image = img
+
     def push(self, frames: dict[View, np.ndarray], *, replay: str | None = None) -> bool:
         """Show `frames` (view -> image at camera resolution) in every browser; False when dropped (a live
         frame while an episode replays)."""
@@ -315,6 +384,9 @@ class CameraViews:
                     if h is not None and cv.placed is not None:
                         self._send(h, img, cv.placed.view_w, resized)
                 self.frames_sent[view] += 1
+            made: dict[tuple[int, str], np.ndarray] = {}
+            for cv in clients:
+                self._send_pair(cv, made)
         return True
 
     def enter_replay(self, name: str) -> None:

@@ -8,7 +8,16 @@ import numpy as np
 import pytest
 
 from app.rollouts import resolve_episode, with_playhead
-from app.views import CameraViews, ClientViews, Placement, fit_box, placement, replay_banner
+from app.views import (
+    SQUEEZED_WINDOW_W,
+    CameraViews,
+    ClientViews,
+    Placement,
+    fit_box,
+    pair_image,
+    placement,
+    replay_banner,
+)
 
 ASPECT = 290 / 360  # a 360 x 270 camera image with one caption strip
 
@@ -30,6 +39,29 @@ def test_enlarge_shows_one_view_larger_and_3d_layout_shrinks_them() -> None:
     assert big.shown == ("base",) and big.view_w > both.view_w > small.view_w
     with pytest.raises(ValueError, match="unknown layout"):
         placement("grid", "both", (1600, 1000), ASPECT)
+
+
+@pytest.mark.parametrize("window", [(1280, 800), (1600, 1000), (1920, 1080)])
+def test_cameras_layout_leaves_the_3d_view_a_strip_and_fits_the_pair(window: tuple[int, int]) -> None:
+    p = placement("cameras", "both", window, ASPECT)
+    stacked = placement("cameras + 3D", "both", window, ASPECT)
+    assert window[0] - p.region_w - 438 == 160  # the 3D canvas: a strip clear of viser's 120 px minimum
+    w, h = p.view_w, round(p.view_w * ASPECT)
+    pair_w, pair_h = (2 * w + 8, h) if p.pair == "row" else (w, 2 * h + 8)
+    assert pair_w <= p.region_w - 24 and pair_h <= window[1] - 74 - 8  # the one image fits the region
+    assert p.view_w >= stacked.view_w  # never smaller than stacked beside a 3D view
+    assert p.pair == ("row" if window == (1920, 1080) else "column")
+    big = placement("cameras", "wrist", window, ASPECT)
+    assert big.shown == ("wrist",) and big.region_w == p.region_w and not big.pair and big.view_w > p.view_w
+
+
+def test_pair_image_puts_two_views_in_a_row_or_a_column() -> None:
+    a, b = np.zeros((30, 40, 3), np.uint8), np.full((30, 40, 3), 255, np.uint8)
+    row, column = pair_image(a, b, "row"), pair_image(a, b, "column")
+    assert row.shape == (30, 88, 3) and row[:, 48:].min() == 255 and row[:, 40:48].max() == 24
+    assert column.shape == (68, 40, 3) and column[38:].min() == 255
+    with pytest.raises(ValueError, match="row"):
+        pair_image(a, b, "grid")
 
 
 def test_fit_box_keeps_the_aspect_and_pads_to_the_exact_size() -> None:
@@ -149,3 +181,13 @@ def test_frames_and_in_place_resizes_reach_each_browser_at_its_own_size() -> Non
     assert not views.push({"base": base})  # a live frame during a replay is dropped
     assert views.push({"wrist": base}, replay="ep1")
     np.testing.assert_array_equal(small.images["wrist"].image, fit_box(replay_banner(base, "REPLAY: ep1"), *box))
+
+
+def test_a_squeezed_canvas_falls_back_to_a_small_window() -> None:
+    """viser keeps its canvas at least 120 px wide by narrowing both docks when they ask for more (a window
+    estimated too wide, from a canvas report sent before the page docked its panels): the canvas size then
+    says nothing about the window, so the views fall back to a small one until the widened canvas reports."""
+    client = _Client()
+    client.camera = type("Squeezed", (), {"image_width": 121, "image_height": 1080})()  # type: ignore[misc]
+    cv = ClientViews(client, placed=Placement(("base", "wrist"), 3082, 1243, "row"))  # type: ignore[arg-type]
+    assert CameraViews._window_of(None, cv) == (SQUEEZED_WINDOW_W, 1080)  # type: ignore[arg-type]

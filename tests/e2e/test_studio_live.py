@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import time
 from pathlib import Path
@@ -125,6 +126,42 @@ def test_both_views_are_large_and_equal_at_1600x1000(studio: Any, browser_contex
         assert abs(boxes[0]["width"] - boxes[1]["width"]) < 1 and abs(boxes[0]["height"] - boxes[1]["height"]) < 1
         assert canvas["width"] >= 240 and canvas["x"] >= boxes[0]["x"] + boxes[0]["width"]
     finally:
+        pg.close()
+
+
+def test_cameras_layout_gives_the_views_the_width_and_is_kept(studio: Any, browser_context: Any,
+                                                              artifacts: Path) -> None:
+    """The "cameras" layout (for browsers without a GPU): both views side by side in one image at 1920 x 1080,
+    each 645 px wide (stacked: 616), the 3D canvas a 160 px strip; kept across a reload, where the page's first canvas
+    report comes before its docks (viser then squeezes them, and the views must still settle)."""
+    pg = browser_context.new_page()
+    pg.set_viewport_size({"width": 1920, "height": 1080})
+    pair = live_image(pg, "Base", pair=True)
+
+    def settled() -> tuple[dict, dict]:
+        deadline = time.monotonic() + 30.0
+        while True:
+            box, canvas = pair.bounding_box(), pg.locator("canvas[data-engine]").bounding_box()
+            if box and canvas and abs(canvas["width"] - 160) <= 2 and box["width"] >= 1290:
+                return box, canvas
+            assert time.monotonic() < deadline, (box, canvas)
+            time.sleep(0.5)
+
+    try:
+        pg.goto(studio.url)
+        live_image(pg, "Base").wait_for(timeout=60_000)
+        pg.get_by_role("button", name="cameras", exact=True).click()
+        box, canvas = settled()
+        pg.screenshot(path=str(artifacts / "cameras_layout_1920x1080.png"))
+        print(f"\n[e2e] cameras layout at 1920x1080: pair {box['width']:.0f} x {box['height']:.0f}, "
+              f"3D {canvas['width']:.0f} px")
+        assert box["y"] + box["height"] <= 1080 and box["width"] / box["height"] > 1.8  # a row of two views
+        pg.reload()
+        settled()  # the layout came back from this browser's localStorage, and found the window again
+    finally:
+        with contextlib.suppress(Exception):  # the other tests share this browser's localStorage
+            pg.get_by_role("button", name="cameras + 3D", exact=True).click()
+            live_image(pg, "Base").wait_for(timeout=30_000)
         pg.close()
 
 

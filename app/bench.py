@@ -52,7 +52,7 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
                  scene_rate: str | None = None, layout: str | None = None) -> dict:
     from app.gui_values import set_value
     from app.studio import run_studio
-    from app.view_settings import DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
+    from app.view_settings import CAMERAS_LAYOUT, DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
 
     scene_rate = DEFAULT_SCENE_RATE if scene_rate is None else scene_rate
     if scene_rate not in SCENE_RATES:
@@ -60,7 +60,7 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
     layout = DEFAULT_LAYOUT if layout is None else layout
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; expected one of {LAYOUTS}")
-    pair = layout == "cameras"
+    pair = layout == CAMERAS_LAYOUT
 
     with tempfile.TemporaryDirectory(prefix="obeyed-bench-") as tmp:
         studio = run_studio(host="127.0.0.1", port=free_port(), api_port=free_port(), size=size,

@@ -18,5 +18,7 @@ DEFAULT_SCENE_RATE = "1 Hz"
 
 #: The camera layouts the operator picks from (see `app.views`): both views stacked beside a smaller 3D view;
 #: the 3D view large beside small camera views; or the cameras alone, in one image, the 3D view a strip.
+#: In the "cameras" layout the studio also stops updating the 3D view while every open page shows it.
 LAYOUTS = ("cameras + 3D", "3D", "cameras")
 DEFAULT_LAYOUT = "cameras + 3D"
+CAMERAS_LAYOUT = "cameras"

@@ -31,7 +31,7 @@ import numpy as np
 import viser
 
 from app.layers import caption_strip
-from app.view_settings import DEFAULT_LAYOUT, LAYOUTS
+from app.view_settings import CAMERAS_LAYOUT, DEFAULT_LAYOUT, LAYOUTS
 from obeyed_core.types import VIEWS, View
 
 FOCUS = ("both", "base", "wrist")
@@ -94,7 +94,7 @@ def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -
     win_w, win_h = window
     free_w = max(2 * MIN_VIEW_W, win_w - CONTROL_PANEL_WIDTH - PANEL_PAD_W)  # left of the controls
     keep_3d = MIN_3D_W
-    if layout == "cameras":
+    if layout == CAMERAS_LAYOUT:
         return _cameras_placement(focus, win_w, win_h, aspect)
     if focus != "both":  # one view alone, as large as the window allows
         w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - IMAGE_PAD_H) / aspect))
@@ -274,6 +274,13 @@ class CameraViews:
             cv.client.local_storage.set_item(STORAGE_KEY, layout)
         cv.layout, cv.focus = layout, focus or cv.focus
         self._apply(cv)
+
+    def shows_3d(self) -> bool:
+        """Whether some open page shows the 3D view: any page not in the "cameras" layout (where it is a
+        strip). No page open counts as shown: a page that connects gets the scene as it is."""
+        with self._lock:
+            clients = list(self._clients.values())
+        return not clients or any(cv.layout != CAMERAS_LAYOUT for cv in clients)
 
     def client_views(self, client_id: int) -> ClientViews | None:
         return self._clients.get(client_id)

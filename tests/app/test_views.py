@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -191,3 +192,14 @@ def test_a_squeezed_canvas_falls_back_to_a_small_window() -> None:
     client.camera = type("Squeezed", (), {"image_width": 121, "image_height": 1080})()  # type: ignore[misc]
     cv = ClientViews(client, placed=Placement(("base", "wrist"), 3082, 1243, "row"))  # type: ignore[arg-type]
     assert CameraViews._window_of(None, cv) == (SQUEEZED_WINDOW_W, 1080)  # type: ignore[arg-type]
+
+
+def test_3d_updates_stop_only_while_every_page_shows_the_cameras_layout() -> None:
+    views = CameraViews.__new__(CameraViews)  # no viser server: only the clients' layouts matter here
+    views._lock, views._clients = threading.RLock(), {}
+    assert views.shows_3d()  # no page: a page that connects gets the scene as it is
+    strip = ClientViews(_Client(), layout="cameras")  # type: ignore[arg-type]
+    views._clients = {0: strip}
+    assert not views.shows_3d()
+    views._clients = {0: strip, 1: ClientViews(_Client())}  # type: ignore[arg-type]
+    assert views.shows_3d()

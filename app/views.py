@@ -247,18 +247,15 @@ class CameraViews:
         with self._lock:
             wait = cv.changed_at + SETTLE_S - time.monotonic()
             if wait > 0:
-                self._recheck_after(cv, wait)
+                if cv.recheck is None:
+                    cv.recheck = threading.Timer(wait, self._recheck, (cv,))
+                    cv.recheck.daemon = True
+                    cv.recheck.start()
                 return
             win = self._window_of(cv)
             if abs(win[0] - cv.window[0]) > 24 or abs(win[1] - cv.window[1]) > 24:
                 cv.window = win
                 self._apply(cv)
-
-    def _recheck_after(self, cv: ClientViews, wait: float) -> None:
-        if cv.recheck is None:
-            cv.recheck = threading.Timer(wait, self._recheck, (cv,))
-            cv.recheck.daemon = True
-            cv.recheck.start()
 
     def _recheck(self, cv: ClientViews) -> None:
         with self._lock:

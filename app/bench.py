@@ -110,7 +110,7 @@ def print_studio_table(res: dict, console) -> None:  # noqa: ANN001
     from rich.table import Table
 
     t = Table(title=f"studio live stream in headless Chromium ({res['size']} cameras, expert running, "
-                    f"3D view rate {res['scene_rate']}, layout {res.get('layout', 'cameras + 3D')})")
+                    f"3D view rate {res['scene_rate']}, layout {res['layout']})")
     for col in ("view", "median Hz", "windows (Hz)", "target", "ratio"):
         t.add_column(col, justify="right")
     for v in ("base", "wrist"):

@@ -3,7 +3,8 @@
 A display thread waits for the session's snapshots and pushes every one to the browser as both camera
 images (JPEG at camera resolution, the operator's chosen layer each); the 3D robot, objects, frusta and
 grounded point cloud at the "3D view rate" (see `app.view_settings` for why it is low by default; none while
-every open page shows the "cameras" layout, where the 3D view is a strip), and the status text twice a second. It never touches the world; every button goes through `LiveSession`'s command queue.
+every open page shows the "cameras" layout, where the 3D view is a strip), and the status text twice a
+second. It never touches the world; every button goes through `LiveSession`'s command queue.
 """
 
 from __future__ import annotations
@@ -76,7 +77,6 @@ class LiveView:
         self._count_3d = 0
         self._last_3d = 0.0
         self._force_3d = True  # next snapshot updates the 3D view whatever the rate (new scene, drag end)
-        self._shows_3d = True  # some page shows the 3D view (not all in the "cameras" layout)
         self._last_status = 0.0
         snap = session.latest()
         blank = np.zeros((270, 360, 3), np.uint8) if snap is None else snap.obs.base.rgb
@@ -266,13 +266,11 @@ class LiveView:
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
         if self.teleop.dragging or snap.teleop_active and not snap.teleop_at_goal:
             rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
-        shows_3d = self.views.shows_3d()
-        if shows_3d and not self._shows_3d:
-            self._force_3d = True  # a page shows the 3D view again: bring it up to date
-        self._shows_3d = shows_3d
-        if replaying:
-            self._force_3d = True  # the live pose comes back with the first snapshot after the replay
-        elif shows_3d and (rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d):
+        if replaying or not self.views.shows_3d():
+            # The live pose comes back with the first snapshot after the replay, or once a page shows the 3D
+            # view again (while every page shows the "cameras" layout, an update would redraw a strip).
+            self._force_3d = True
+        elif rate > 0 and now - self._last_3d >= 1.0 / rate - 0.02 or self._force_3d:
             self._last_3d, self._force_3d = now, False
             self._count_3d += 1
             self._show_3d(snap, clouds=self._count_3d % CLOUD_EVERY == 1)

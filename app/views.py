@@ -92,10 +92,10 @@ def placement(layout: str, focus: str, window: tuple[int, int], aspect: float) -
     if focus not in FOCUS:
         raise ValueError(f"unknown focus {focus!r}; expected one of {FOCUS}")
     win_w, win_h = window
-    free_w = max(2 * MIN_VIEW_W, win_w - CONTROL_PANEL_WIDTH - PANEL_PAD_W)  # left of the controls
-    keep_3d = MIN_3D_W
     if layout == CAMERAS_LAYOUT:
         return _cameras_placement(focus, win_w, win_h, aspect)
+    free_w = max(2 * MIN_VIEW_W, win_w - CONTROL_PANEL_WIDTH - PANEL_PAD_W)  # left of the controls
+    keep_3d = MIN_3D_W
     if focus != "both":  # one view alone, as large as the window allows
         w = min(free_w - keep_3d, int((win_h - PANEL_CHROME_H - IMAGE_PAD_H) / aspect))
         return Placement((focus,), max(MIN_VIEW_W, w) + PANEL_PAD_W, max(MIN_VIEW_W, w))  # type: ignore[arg-type]

@@ -22,6 +22,7 @@ leaving the replay restores the live stream with the next snapshot.
 from __future__ import annotations
 
 import contextlib
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,6 +37,9 @@ from obeyed_core.types import VIEWS, View
 
 FOCUS = ("both", "base", "wrist")
 STORAGE_KEY = "obeyed.studio.layout"
+#: s: how long a page may take to answer for its saved layout. The request waits behind the whole scene the page
+#: loads first: 3.6 s after a reload on this 2-core machine, longer under load (5 s lost a saved layout).
+RESTORE_TIMEOUT_S = 60.0
 CONTROL_PANEL_WIDTH = 430  # px: the control panel docked right (studio.py)
 #: px the right dock takes from the 3D canvas: the control panel and its margin (measured in Chromium: a 1600 px
 #: page with a 590 px left region reports a 572 px canvas, with a 264 px one an 898 px canvas).
@@ -202,9 +206,13 @@ class CameraViews:
 
     def _restore(self, cv: ClientViews) -> None:
         try:
-            saved = cv.client.local_storage.get_item(STORAGE_KEY, timeout=5.0)
-        except (RuntimeError, TimeoutError):
+            saved = cv.client.local_storage.get_item(STORAGE_KEY, timeout=RESTORE_TIMEOUT_S)
+        except RuntimeError:
             return  # a browser that blocks localStorage (or left) keeps the default layout
+        except TimeoutError:
+            print(f"studio: browser {cv.client.client_id} did not say its saved layout within "
+                  f"{RESTORE_TIMEOUT_S:.0f} s; it keeps {cv.layout!r}", file=sys.stderr)
+            return
         if saved in LAYOUTS and saved != cv.layout:
             cv.layout = saved
             self._apply(cv)

@@ -203,3 +203,26 @@ def test_3d_updates_stop_only_while_every_page_shows_the_cameras_layout() -> Non
     assert not views.shows_3d()
     views._clients = {0: strip, 1: ClientViews(_Client())}  # type: ignore[arg-type]
     assert views.shows_3d()
+
+
+class _SlowStorage:
+    """A page's localStorage that answers `delay` seconds after the request (a reload on a busy machine
+    answered in 3.6 s here; the 5 s the restore once waited lost a CI run's saved layout)."""
+
+    def __init__(self, value: str, delay: float) -> None:
+        self.value, self.delay = value, delay
+
+    def get_item(self, _key: str, timeout: float | None = None) -> str:
+        if timeout is not None and timeout < self.delay:
+            raise TimeoutError("localStorage request timed out")
+        return self.value
+
+
+def test_a_page_slow_to_answer_still_gets_its_saved_layout() -> None:
+    views = CameraViews.__new__(CameraViews)
+    applied: list[str] = []
+    views._apply = lambda cv: applied.append(cv.layout)  # type: ignore[method-assign]
+    client = type("C", (), {"client_id": 0, "local_storage": _SlowStorage("cameras", delay=20.0)})()
+    cv = ClientViews(client)  # type: ignore[arg-type]
+    views._restore(cv)
+    assert cv.layout == "cameras" and applied == ["cameras"]

@@ -28,7 +28,7 @@ from obeyed_core.robot.geometry import link_poses
 from obeyed_core.robot.gripper import FINGER_STROKE
 from obeyed_core.robot.ur10e import JOINT_NAMES
 from obeyed_core.sim import layout
-from obeyed_core.sim.objects import ALL_OBJECTS, background_meshes, object_mesh, split_by_color
+from obeyed_core.sim.objects import ALL_OBJECTS, background_meshes, object_geometry, split_by_color
 from obeyed_core.types import CameraFrame, GroundedObservation, View
 
 MAX_CLOUD_POINTS = 5_000  # per view: enough to read an object's shape; cheap to redraw in software WebGL
@@ -241,10 +241,9 @@ class Scene3D:
                 continue
             slug = name.replace(" ", "_")
             frame = self.server.scene.add_frame(f"/objects/{slug}", show_axes=False)
-            for i, (part, rgba) in enumerate(split_by_color(object_mesh(spec))):
-                self.server.scene.add_mesh_simple(
-                    f"/objects/{slug}/part{i}", np.asarray(part.vertices, np.float32),
-                    np.asarray(part.faces, np.uint32), color=rgb255(rgba), cast_shadow=False)
+            for i, part in enumerate(object_geometry(spec).parts):
+                self.server.scene.add_mesh_simple(f"/objects/{slug}/part{i}", part.vertices, part.faces,
+                                                  color=rgb255(part.rgba), cast_shadow=False)
             self._objects[name] = frame
 
     @property

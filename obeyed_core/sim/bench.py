@@ -25,6 +25,19 @@ WARMUP = 3
 BENCH_PROTOCOL, BENCH_K, BENCH_SEED = "distractors", 7, 0
 
 
+#: Scenario resets timed after the first (whose objects are new to the process and get built).
+RESETS = 5
+
+
+def _reset_ms(world: SimWorld, scenario: Scenario) -> tuple[float, float]:
+    """The first reset to `scenario` in this process and the median of the next RESETS, in ms: an object's
+    geometry is built once per process, so only the first pays for it."""
+    t0 = time.perf_counter()
+    world.reset(scenario)
+    first = (time.perf_counter() - t0) * 1000.0
+    return first, median_ms(lambda: world.reset(scenario), RESETS, warmup=0)
+
+
 def _physics_ms(world: SimWorld, scenario: Scenario) -> float:
     """Median substep cost while the scripted expert picks the target: contacts, grasp and carry, not a
     scene at rest (sleeping bodies make a still scene look several times cheaper)."""
@@ -49,8 +62,9 @@ def bench_sim(
 ) -> dict[str, Any]:
     """Median ms of one physics substep and of rendering both cameras at each size.
 
-    Returns {"physics_step_ms": float, "render_two_cameras_ms": {"WxH": float, ...}, "shader": str}; the
-    render is measured on the scene as the pick left it (8 objects, the target in the bin).
+    Returns {"physics_step_ms": float, "render_two_cameras_ms": {"WxH": float, ...}, "render_stages_ms",
+    "reset_ms": {"first": float, "again": float}, "shader": str}; the render is measured on the scene as the
+    pick left it (8 objects, the target in the bin).
     Pass `world` to reuse one already built (its shader is then what is measured).
     """
     if n <= 0:
@@ -61,6 +75,7 @@ def bench_sim(
     if world is None:
         world = SimWorld(WorldConfig(width=w0, height=h0, shader=shader))
     scenario = sample_scenario(BENCH_PROTOCOL, k=BENCH_K, seed=BENCH_SEED)
+    first_reset, reset = _reset_ms(world, scenario)
     physics = _physics_ms(world, scenario)
     render: dict[str, float] = {}
     stages: dict[str, dict[str, float]] = {}
@@ -70,7 +85,7 @@ def bench_sim(
         render[f"{w}x{h}"] = median_ms(world.render, n, warmup=WARMUP)
         stages[f"{w}x{h}"] = _render_stages_ms(world, n)
     return {"physics_step_ms": physics, "render_two_cameras_ms": render, "render_stages_ms": stages,
-            "shader": world.config.shader}
+            "reset_ms": {"first": first_reset, "again": reset}, "shader": world.config.shader}
 
 
 #: Where a two-camera render goes: queueing both pictures, waiting for the rasteriser and reading the
@@ -107,6 +122,10 @@ def print_sim_table(result: dict[str, Any], console: Any = None) -> None:
     table.add_column("rate", justify="right")
     ms = float(result["physics_step_ms"])
     table.add_row("physics substep", f"{ms:.3f}", f"{1000.0 / ms:,.0f} steps/s" if ms > 0 else "-")
+    resets = result["reset_ms"]
+    table.add_row(f"scenario reset, {BENCH_K + 1} objects (first in the process)", f"{resets['first']:.0f}", "")
+    table.add_row("scenario reset again (object geometry kept)", f"{resets['again']:.0f}",
+                  f"{resets['first'] / resets['again']:.1f}x faster" if resets["again"] > 0 else "-")
     for size, ms in result["render_two_cameras_ms"].items():
         table.add_row(f"render base + wrist {size} (RGB + depth + seg)", f"{ms:.1f}",
                       f"{1000.0 / ms:.1f} Hz" if ms > 0 else "-")

@@ -16,6 +16,7 @@ side): `grasp_width` is the object's y extent where the pads touch.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -256,12 +257,14 @@ def color_visuals(mesh: trimesh.Trimesh) -> trimesh.visual.ColorVisuals:
 
 def object_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
     """Visual mesh, origin at the bottom centre, z up, face colours per body / label band / cap."""
-    parts = []
-    for seg in segments(spec):
-        hull = _segment_hull(seg)
+    return _painted(spec, object_collision(spec))
+
+
+def _painted(spec: ObjectSpec, hulls: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """The segments' hulls (which it colours in place) concatenated into the object's visual mesh."""
+    for seg, hull in zip(segments(spec), hulls, strict=True):
         color_visuals(hull).face_colors = np.tile(_rgba(role_rgb(spec, seg.role)), (len(hull.faces), 1))
-        parts.append(hull)
-    mesh = trimesh.util.concatenate(parts)
+    mesh = trimesh.util.concatenate(hulls)
     if not isinstance(mesh, trimesh.Trimesh):  # concatenate returns a Trimesh for a list of Trimesh
         raise TypeError(f"{spec.name}: concatenating its segments gave {type(mesh).__name__}, not a Trimesh")
     mesh.metadata["name"] = spec.name
@@ -271,6 +274,55 @@ def object_mesh(spec: ObjectSpec) -> trimesh.Trimesh:
 def object_collision(spec: ObjectSpec) -> list[trimesh.Trimesh]:
     """Convex, watertight collision parts in the object frame (one per segment)."""
     return [_segment_hull(seg) for seg in segments(spec)]
+
+
+@dataclass(frozen=True, eq=False)
+class MeshPart:
+    """The faces of one colour of a face-coloured mesh, split at sharp edges so that smooth vertex normals
+    shade it (a SAPIEN render mesh has one material). Arrays are read-only."""
+
+    vertices: np.ndarray  # N x 3 float32
+    faces: np.ndarray  # M x 3 uint32
+    normals: np.ndarray  # N x 3 float32
+    rgba: tuple[float, float, float, float]  # 0-1
+
+
+def mesh_parts(mesh: trimesh.Trimesh) -> tuple[MeshPart, ...]:
+    """`mesh` as one `MeshPart` per face colour."""
+    parts = []
+    for sub, rgba in split_by_color(mesh):
+        shaded = sub.smooth_shaded if len(sub.faces) < 20000 else sub
+        parts.append(MeshPart(_read_only(shaded.vertices, np.float32), _read_only(shaded.faces, np.uint32),
+                              _read_only(shaded.vertex_normals, np.float32), rgba))
+    return tuple(parts)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectGeometry:
+    """All the world and the 3D view build an object from. Arrays are read-only."""
+
+    collision: tuple[np.ndarray, ...]  # each convex part's vertices, object frame
+    volume: float  # of the convex parts together, m^3
+    parts: tuple[MeshPart, ...]  # the visual mesh, one part per colour
+    center: np.ndarray  # the visual mesh's bounding-box centre, object frame
+
+
+@functools.cache
+def object_geometry(spec: ObjectSpec) -> ObjectGeometry:
+    """`spec`'s geometry, built once per process: the hulls, the colour split and the smooth normals take
+    ~0.15 s per object, which every scenario reset would otherwise pay again for the same objects."""
+    hulls = object_collision(spec)
+    collision = tuple(_read_only(h.vertices, np.float64) for h in hulls)
+    volume = sum(float(h.volume) for h in hulls)
+    mesh = _painted(spec, hulls)
+    lo, hi = mesh.bounds
+    return ObjectGeometry(collision, volume, mesh_parts(mesh), _read_only((lo + hi) / 2.0, np.float64))
+
+
+def _read_only(a: np.ndarray, dtype: type) -> np.ndarray:
+    out: np.ndarray = np.array(a, dtype)
+    out.flags.writeable = False
+    return out
 
 
 def footprint_radius(spec: ObjectSpec) -> float:

@@ -21,11 +21,11 @@ from obeyed_core.sim import layout
 from obeyed_core.sim.objects import (
     ALL_OBJECTS,
     BIN_NAME,
+    MeshPart,
     ObjectSpec,
     get_object,
-    object_collision,
-    object_mesh,
-    split_by_color,
+    mesh_parts,
+    object_geometry,
 )
 from obeyed_core.types import SegInfo, SegKind
 
@@ -108,17 +108,13 @@ def pose7(p: sapien.Pose) -> list[float]:
     return [float(v) for v in (*p.p, *p.q)]  # q is (w, x, y, z)
 
 
-def render_shapes(mesh: trimesh.Trimesh, *, roughness: float = 0.6) -> list[sapien.render.RenderShape]:
-    """One render shape per face colour (a SAPIEN mesh has one material), split at sharp edges for shading."""
+def render_shapes(parts: tuple[MeshPart, ...], *, roughness: float = 0.6) -> list[sapien.render.RenderShape]:
+    """One render shape per part (a SAPIEN mesh has one material)."""
     shapes = []
-    for sub, rgba in split_by_color(mesh):
-        shaded = sub.smooth_shaded if len(sub.faces) < 20000 else sub
-        verts = np.asarray(shaded.vertices, np.float32)
-        faces = np.asarray(shaded.faces, np.uint32)
-        normals = np.asarray(shaded.vertex_normals, np.float32)
-        uvs = np.zeros((len(verts), 2), np.float32)
-        mat = sapien.render.RenderMaterial(base_color=list(rgba), roughness=roughness, metallic=0.0)
-        shapes.append(sapien.render.RenderShapeTriangleMesh(verts, faces, normals, uvs, mat))
+    for part in parts:
+        uvs = np.zeros((len(part.vertices), 2), np.float32)
+        mat = sapien.render.RenderMaterial(base_color=list(part.rgba), roughness=roughness, metallic=0.0)
+        shapes.append(sapien.render.RenderShapeTriangleMesh(part.vertices, part.faces, part.normals, uvs, mat))
     return shapes
 
 
@@ -194,24 +190,21 @@ def add_object(scene: sapien.Scene, spec: ObjectSpec, x: float, y: float, yaw: f
     entity = sapien.Entity()
     entity.set_name(spec.name)
     body = sapien.physx.PhysxRigidDynamicComponent()
-    parts = object_collision(spec)
-    volume = sum(float(p.volume) for p in parts)
+    geo = object_geometry(spec)
     material = sapien.physx.PhysxMaterial(spec.friction, spec.friction, 0.0)
-    for part in parts:
-        shape = sapien.physx.PhysxCollisionShapeConvexMesh(
-            np.asarray(part.vertices, np.float32), np.ones(3, np.float32), material)
-        shape.set_density(spec.mass / volume)
+    for vertices in geo.collision:
+        shape = sapien.physx.PhysxCollisionShapeConvexMesh(vertices.astype(np.float32), np.ones(3, np.float32),
+                                                            material)
+        shape.set_density(spec.mass / geo.volume)
         body.attach(shape)
     render = sapien.render.RenderBodyComponent()
-    mesh = object_mesh(spec)
-    for rs in render_shapes(mesh):
+    for rs in render_shapes(geo.parts):
         render.attach(rs)
     entity.add_component(body)
     entity.add_component(render)
     entity.set_pose(sapien.Pose([x, y, SPAWN_LIFT], [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]))
     scene.add_entity(entity)
-    lo, hi = mesh.bounds
-    return ObjectState(spec, entity, (lo + hi) / 2.0, np.concatenate([p.vertices for p in parts]))
+    return ObjectState(spec, entity, geo.center.copy(), np.concatenate(geo.collision))
 
 
 def add_decoration(scene: sapien.Scene, mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[sapien.Entity, int]:
@@ -222,7 +215,7 @@ def add_decoration(scene: sapien.Scene, mesh: trimesh.Trimesh, pose: np.ndarray)
     entity = sapien.Entity()
     entity.set_name(name)
     render = sapien.render.RenderBodyComponent()
-    for rs in render_shapes(mesh, roughness=0.9):
+    for rs in render_shapes(mesh_parts(mesh), roughness=0.9):
         render.attach(rs)
     entity.add_component(render)
     entity.set_pose(pose_from_matrix(pose))

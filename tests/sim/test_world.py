@@ -114,6 +114,25 @@ def test_ids_are_stable_across_resets(sim_world: SimWorld) -> None:
     assert seg_a.dtype == np.int32
 
 
+def test_a_reset_builds_no_object_geometry_it_built_before(sim_world: SimWorld,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """Convex hulls, the colour split and smooth normals took ~1 s per 7-object reset, every reset, though
+    they depend only on the object: the live view froze that long between episodes and every eval episode
+    paid it. A repeated reset must build none of it, and land every object where the first one did."""
+    import trimesh
+
+    sc = sample_scenario("distractors", k=7, seed=12)
+    sim_world.reset(sc)
+    first = {n: sim_world.object_center(n) for n in sim_world.object_names}
+    calls = []
+    real = trimesh.convex.convex_hull
+    monkeypatch.setattr(trimesh.convex, "convex_hull", lambda *a, **k: calls.append(1) or real(*a, **k))
+    sim_world.reset(sc)
+    assert calls == []
+    for n, c in first.items():
+        np.testing.assert_allclose(sim_world.object_center(n), c, atol=1e-6)
+
+
 def _check_projection(world: SimWorld, frame: CameraFrame, names: list[str]) -> int:
     """Project each object's centre with K + T_world_cam; it must land on that object's own pixels."""
     hits = 0

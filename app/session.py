@@ -384,15 +384,24 @@ class LiveSession:
         runner = self.runner
         assert runner is not None
         res = runner.tick()
-        self.obs, self.grounded = res.obs, res.grounded
         self.grounding = runner.session
-        self.status.update_from(self.grounded)
+        if res.acted_on is not None:  # the frame the policy acted on, with its grounding
+            self.obs, self.grounded = res.acted_on, res.grounded
+            self.status.update_from(self.grounded)
+        else:  # settling: the runner renders the arm holding its target but grounds nothing
+            self.obs = res.obs
+            self._ground_latest()
         if res.outcome is not None:
             self._episode_ended(res.outcome)
 
     def _observe(self) -> None:
         """Between episodes: watch the scene (the display's frames), grounding it when grounded."""
         self.obs = self.world.observe(self.instruction)
+        self._ground_latest()
+
+    def _ground_latest(self) -> None:
+        """Ground `self.obs` in the running grounding session, if there is one."""
+        assert self.obs is not None
         if self.grounded is not None and self.grounding is not None:
             try:
                 self.grounded = self.grounding.step(self.obs)

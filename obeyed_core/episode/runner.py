@@ -74,7 +74,10 @@ class Recording(Protocol):
 
 @dataclass(frozen=True)
 class StepResult:
-    """What one tick did. `obs` / `grounded` are the latest (after the tick); `outcome` is set once."""
+    """What one tick did. `obs` is the latest observation (after the tick: the frame the next tick acts on);
+    `grounded` grounds `acted_on`, the observation this tick's policy step acted on (None while settling).
+    A display shows `acted_on` with `grounded`: `obs` with it would draw the selection a frame late.
+    `outcome` is set once."""
 
     stage: Stage
     steps: int
@@ -82,6 +85,7 @@ class StepResult:
     grounded: GroundedObservation | None
     action: np.ndarray | None
     outcome: Outcome | None = None
+    acted_on: Observation | None = None
 
 
 class EpisodeRunner:
@@ -147,13 +151,14 @@ class EpisodeRunner:
             self.start()
         if self.stage == "ended":
             raise RuntimeError("tick() after the episode ended")
-        action = None
+        action, acted_on = None, None
         if self.stage == "acting":
+            acted_on = self.obs
             action = self._act()
         else:
             self._settle()
         assert self.obs is not None
-        return StepResult(self.stage, self.steps, self.obs, self.grounded, action, self.outcome)
+        return StepResult(self.stage, self.steps, self.obs, self.grounded, action, self.outcome, acted_on)
 
     def run(self) -> Outcome:
         """Tick until the episode ends; a failure mid-episode still finishes the recording."""

@@ -101,6 +101,28 @@ def test_expert_episode_is_recorded_with_scenario_and_outcome(session: LiveSessi
         assert g is not None and g.vlm_label == "sim oracle"
 
 
+def test_each_snapshot_shows_the_frames_its_grounding_was_made_from(session: LiveSession) -> None:
+    """The runner's latest observation is the frame after the step, which the next tick grounds: pairing it
+    with this tick's grounding drew every overlay one frame late and raised "visible but not selected" in
+    a third of the frames while the arm moved (the selection of one frame against the pixels of the next)."""
+    session.reset_scenario(ScenarioChoice(protocol="distractors", k=4, seed=6))
+    session.run()
+    seen, warned, seq = 0, [], session.latest().seq  # type: ignore[union-attr]
+    while seen < 40:
+        snap = session.wait_snapshot(seq, timeout=30.0)
+        assert snap is not None
+        seq = snap.seq
+        if snap.status.mode != "running" or snap.grounded is None:
+            continue
+        seen += 1
+        assert snap.grounded.q is not None
+        np.testing.assert_array_equal(snap.grounded.q, snap.obs.q)
+        if snap.status.unselected:
+            warned.append((snap.status.episode_step, snap.status.unselected))
+    session.pause()
+    assert len(warned) <= 2, warned
+
+
 def test_bad_scenario_changes_nothing(session: LiveSession) -> None:
     before = session.scenario
     with pytest.raises(ValueError):

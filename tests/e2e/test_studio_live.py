@@ -138,10 +138,14 @@ def test_cameras_layout_gives_the_views_the_width_and_is_kept(studio: Any, brows
     pg.set_viewport_size({"width": 1920, "height": 1080})
     pair = live_image(pg, "Base", pair=True)
 
-    def settled() -> tuple[dict, dict]:
-        deadline = time.monotonic() + 30.0
+    def settled(timeout_s: float) -> tuple[dict, dict]:
+        # A loaded 2-core CI machine has taken over 30 s after a reload before the page answered at all:
+        # the reloaded page loads the whole scene again, as the first load does (which gets 60 s below).
+        deadline = time.monotonic() + timeout_s
         while True:
-            box, canvas = pair.bounding_box(), pg.locator("canvas[data-engine]").bounding_box()
+            wait_ms = max(1.0, deadline - time.monotonic()) * 1000.0
+            box = pair.bounding_box(timeout=wait_ms)
+            canvas = pg.locator("canvas[data-engine]").bounding_box(timeout=wait_ms)
             if box and canvas and abs(canvas["width"] - 160) <= 2 and box["width"] >= 1290:
                 return box, canvas
             assert time.monotonic() < deadline, (box, canvas)
@@ -151,13 +155,13 @@ def test_cameras_layout_gives_the_views_the_width_and_is_kept(studio: Any, brows
         pg.goto(studio.url)
         live_image(pg, "Base").wait_for(timeout=60_000)
         pg.get_by_role("button", name="cameras", exact=True).click()
-        box, canvas = settled()
+        box, canvas = settled(60.0)
         pg.screenshot(path=str(artifacts / "cameras_layout_1920x1080.png"))
         print(f"\n[e2e] cameras layout at 1920x1080: pair {box['width']:.0f} x {box['height']:.0f}, "
               f"3D {canvas['width']:.0f} px")
         assert box["y"] + box["height"] <= 1080 and box["width"] / box["height"] > 1.8  # a row of two views
         pg.reload()
-        settled()  # the layout came back from this browser's localStorage, and found the window again
+        settled(120.0)  # the layout came back from this browser's localStorage, and found the window again
     finally:
         with contextlib.suppress(Exception):  # the other tests share this browser's localStorage
             pg.get_by_role("button", name="cameras + 3D", exact=True).click()

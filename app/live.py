@@ -91,7 +91,7 @@ class LiveView:
             self._build_scenario_controls()
         with tabs.add_tab("Teleop", viser.Icon.HAND_FINGER):
             self.teleop = TeleopTab(server, session, guard=self._guard, notify=self._notify,
-                                    on_drag_end=self._drag_ended)
+                                    snap_back=self._snap_back)
         session.on_teleop.append(self.teleop.on_result)
         session.on_episode_end.append(self._on_episode_end)
         self._thread = threading.Thread(target=self._loop, name="obeyed-live-view", daemon=True)
@@ -194,7 +194,8 @@ class LiveView:
         return ScenarioChoice(protocol=self.protocol.value, k=int(self.k.value),
                               background=None if bg == "auto" else bg, seed=int(self.seed.value))
 
-    def _drag_ended(self) -> None:
+    def _snap_back(self) -> None:
+        """Update the 3D view with the next snapshot (the gizmo follows the TCP), whatever the rate."""
         self._force_3d = True
         self._dirty.set()
 

@@ -54,9 +54,9 @@ class TeleopTab:
     """The Teleop tab's widgets and the gizmo; `dragging` tells the display to keep the 3D view fast."""
 
     def __init__(self, server: viser.ViserServer, session: LiveSession, *, guard: Guard, notify: Notify,
-                 on_drag_end: Callable[[], None]) -> None:
+                 snap_back: Callable[[], None]) -> None:
         self.server, self.session = server, session
-        self._guard, self._notify, self._on_drag_end = guard, notify, on_drag_end
+        self._guard, self._notify, self._snap_back = guard, notify, snap_back
         self.dragging = False
         self.drag_client: viser.ClientHandle | None = None
         self._drag_R = np.eye(3)
@@ -166,7 +166,7 @@ class TeleopTab:
             self.session.teleop_pose(self.gizmo_pose())
             if e.phase == "end":
                 self.dragging = False
-                self._on_drag_end()  # snap the gizmo back now if the last pose was refused
+                self._snap_back()  # the next 3D update puts the gizmo back at the TCP if the pose was refused
 
     def gizmo_pose(self) -> np.ndarray:
         """The TCP pose the gizmo asks for: its position, and its orientation only when it may rotate
@@ -181,9 +181,11 @@ class TeleopTab:
 
     # ------------------------------------------------------------------------------------------ updates
     def on_result(self, res: TeleopResult) -> None:
-        """A refused pose: one notification per gesture (a drag or a held key fires many)."""
+        """A refused pose: the gizmo goes back to the TCP at once, and one notification per gesture (a drag or
+        a held key fires many)."""
         if res.ok:
             return
+        self._snap_back()
         now = time.monotonic()
         if now - self._last_notice > 2.0:
             self._last_notice = now

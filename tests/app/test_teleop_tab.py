@@ -46,3 +46,17 @@ def test_fingers_count_as_moving_only_between_two_different_ticks() -> None:
     assert TeleopTab._fingers_moving(tab, _snap(seq=2, finger=0.012)) is True
     assert TeleopTab._fingers_moving(tab, _snap(seq=2, finger=0.012)) is True  # same tick: same judgement
     assert TeleopTab._fingers_moving(tab, _snap(seq=3, finger=0.0121)) is False  # settled on the object
+
+
+def test_a_refused_pose_snaps_the_gizmo_back_at_once_whatever_the_3d_view_rate() -> None:
+    """The gizmo returns to the TCP with the next 3D update; with live 3D updates off (a GPU-less browser on
+    the studio's machine) a refused pose that no drag end follows (a jog, a held drag) must still ask for it."""
+    snapped: list[bool] = []
+    notices: list[str] = []
+    tab: Any = SimpleNamespace(_last_notice=0.0, drag_client=None, _snap_back=lambda: snapped.append(True),
+                               _notify=lambda _client, title, _msg: notices.append(title))
+    TeleopTab.on_result(tab, SimpleNamespace(ok=True, message=""))  # type: ignore[arg-type]
+    assert snapped == [] and notices == []
+    for _ in range(3):  # a held drag: many refusals, one notice, each one snaps back
+        TeleopTab.on_result(tab, SimpleNamespace(ok=False, message="unreachable"))  # type: ignore[arg-type]
+    assert snapped == [True] * 3 and notices == ["Teleop: pose refused"]

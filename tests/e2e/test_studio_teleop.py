@@ -277,7 +277,7 @@ def bare_tab(browser_context: Any) -> Any:
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     log = _CommandLog()
     TeleopTab(server, log, guard=lambda _client, fn: fn(), notify=lambda *a, **k: None,  # type: ignore[arg-type]
-              on_drag_end=lambda: None)
+              snap_back=lambda: None)
     page = browser_context.new_page()
     try:
         page.goto(f"http://127.0.0.1:{server.get_port()}")

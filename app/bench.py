@@ -5,9 +5,10 @@ browser's clock (a new src = a new sim frame: viser does not resend identical im
 are measured and their median reported, beside the studio-side rates from /api/status. Only windows in
 which the expert ran throughout count: a window in which the episode ended is measured again.
 
-`scene_rate` picks the "3D view rate" for the run: on a GPU-less page each 3D update makes the browser
-redraw the 3D canvas in software, and camera frames arriving meanwhile are merged (the page shows only the
-newest), so the camera rate depends on it; measuring with and without 3D updates shows what they cost.
+`scene_rate` picks the "3D view rate" for the run (default: the one the studio starts with, see
+`view_settings.default_scene_rate`): on a GPU-less page each 3D update makes the browser redraw the 3D canvas
+in software, and camera frames arriving meanwhile are merged (the page shows only the newest), so the camera
+rate depends on it; measuring with and without 3D updates shows what they cost.
 """
 
 from __future__ import annotations
@@ -50,12 +51,10 @@ def _ran_throughout(before: dict, after: dict) -> bool:
 
 def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, seconds: float = 5.0,
                  scene_rate: str | None = None, layout: str | None = None) -> dict:
-    from app.gui_values import set_value
     from app.studio import run_studio
-    from app.view_settings import CAMERAS_LAYOUT, DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
+    from app.view_settings import CAMERAS_LAYOUT, DEFAULT_LAYOUT, LAYOUTS, SCENE_RATES
 
-    scene_rate = DEFAULT_SCENE_RATE if scene_rate is None else scene_rate
-    if scene_rate not in SCENE_RATES:
+    if scene_rate is not None and scene_rate not in SCENE_RATES:
         raise ValueError(f"unknown 3D view rate {scene_rate!r}; expected one of {tuple(SCENE_RATES)}")
     layout = DEFAULT_LAYOUT if layout is None else layout
     if layout not in LAYOUTS:
@@ -64,9 +63,9 @@ def bench_studio(*, size: tuple[int, int] = (360, 270), windows: int = 3, second
 
     with tempfile.TemporaryDirectory(prefix="obeyed-bench-") as tmp:
         studio = run_studio(host="127.0.0.1", port=free_port(), api_port=free_port(), size=size,
-                            episodes_dir=Path(tmp) / "episodes", block=False)
+                            episodes_dir=Path(tmp) / "episodes", block=False, scene_rate=scene_rate)
+        scene_rate = str(studio.live.scene_rate.value)
         try:
-            set_value(studio.live.scene_rate, scene_rate)
             with chromium_context() as ctx:
                 pg = ctx.new_page()
                 pg.goto(studio.url)

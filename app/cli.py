@@ -8,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from app.view_settings import DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES
+from app.view_settings import DEFAULT_LAYOUT, DEFAULT_SCENE_RATE, LAYOUTS, SCENE_RATES, SOFTWARE_SCENE_RATE
 from obeyed_core.cli import common
 from obeyed_core.cli.registry import Commands
 
@@ -30,7 +30,7 @@ def cmd_studio(args: argparse.Namespace) -> int:
                episodes_dir=Path(args.episodes), size=size, block=True,
                dataset=Path(args.dataset) if args.dataset else None,
                eval_dir=Path(args.eval_dir) if args.eval_dir else None,
-               access=access, insecure=args.insecure, token_generated=_generated(args))
+               access=access, insecure=args.insecure, token_generated=_generated(args), scene_rate=args.scene_rate)
     return 0
 
 
@@ -88,6 +88,13 @@ def _add_access_args(p: argparse.ArgumentParser) -> None:
                         "host always are)")
 
 
+def _add_scene_rate_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scene-rate", default=None, choices=tuple(SCENE_RATES), metavar="RATE",
+                   help=f'the "3D view rate" while a policy runs: {", ".join(map(repr, SCENE_RATES))} (default '
+                        f'{DEFAULT_SCENE_RATE!r}; {SOFTWARE_SCENE_RATE!r} when the studio serves this machine only '
+                        f'and renders on the CPU, where the browser draws WebGL in software)')
+
+
 def register(commands: Commands) -> None:
     p = commands.add("studio", cmd_studio,
                      help="the studio: live grounding, teleop, recording, rollouts, mask correction")
@@ -109,15 +116,14 @@ def register(commands: Commands) -> None:
                         "beside --episodes)")
     p.add_argument("--size", default="360x270",
                    help="sim camera resolution WxH (360x270 keeps the live view at 10 Hz on 2 CPU cores)")
+    _add_scene_rate_arg(p)
 
     p = commands.add("studio", cmd_bench_studio, group="bench",
                      help="live stream update rate per view in a real headless Chromium")
     p.add_argument("--size", default="360x270")
     p.add_argument("--windows", type=int, default=3)
     p.add_argument("--seconds", type=float, default=5.0)
-    p.add_argument("--scene-rate", default=DEFAULT_SCENE_RATE, choices=tuple(SCENE_RATES), metavar="RATE",
-                   help=f'the "3D view rate" during the run: {", ".join(map(repr, SCENE_RATES))} (default '
-                        f'{DEFAULT_SCENE_RATE!r}, the studio\'s)')
+    _add_scene_rate_arg(p)
     p.add_argument("--layout", default=DEFAULT_LAYOUT, choices=LAYOUTS, metavar="LAYOUT",
                    help=f'the camera layout during the run: {", ".join(map(repr, LAYOUTS))} (default '
                         f'{DEFAULT_LAYOUT!r}, the studio\'s)')

@@ -66,8 +66,11 @@ class LiveView:
     """Builds the live GUI on `server` and keeps it in sync with `session` (see the module docstring)."""
 
     def __init__(self, server: viser.ViserServer, session: LiveSession, scene: Scene3D,
-                 tabs: viser.GuiTabGroupHandle) -> None:
+                 tabs: viser.GuiTabGroupHandle, *, scene_rate: str = DEFAULT_SCENE_RATE) -> None:
+        if scene_rate not in SCENE_RATES:
+            raise ValueError(f"unknown 3D view rate {scene_rate!r}; expected one of {tuple(SCENE_RATES)}")
         self.server, self.session, self.scene = server, session, scene
+        self._initial_scene_rate = scene_rate
         self._stop = threading.Event()
         self._dirty = threading.Event()
         self._scene_version = -1
@@ -77,6 +80,7 @@ class LiveView:
         self._count_3d = 0
         self._last_3d = 0.0
         self._force_3d = True  # next snapshot updates the 3D view whatever the rate (new scene, drag end)
+        self._mode = ""  # the session's mode in the last snapshot: a change shows the pose it changed at
         self._last_status = 0.0
         snap = session.latest()
         blank = np.zeros((270, 360, 3), np.uint8) if snap is None else snap.obs.base.rgb
@@ -118,8 +122,9 @@ class LiveView:
             v = e.target.value
             self._guard(e.client, {"run": s.run, "pause": s.pause, "step": s.step_once, "reset": s.reset}[v])
 
-        self.scene_rate = gui.add_dropdown("3D view rate", tuple(SCENE_RATES), initial_value=DEFAULT_SCENE_RATE,
-                                           hint="robot / objects / point cloud updates; 10 Hz needs a GPU browser")
+        self.scene_rate = gui.add_dropdown("3D view rate", tuple(SCENE_RATES), initial_value=self._initial_scene_rate,
+                                           hint="robot / objects / point cloud updates while a policy runs (the "
+                                                "pose is shown whenever the run stops); 10 Hz needs a GPU browser")
         self.policy_dd = gui.add_dropdown("Policy", POLICY_CHOICES, initial_value="expert")
         self.policy_text = gui.add_text("Policy spec", s.policy_spec, hint="expert, or openpi:HOST:PORT")
         apply = gui.add_button("Use policy")
@@ -264,6 +269,18 @@ class LiveView:
             set_value(self.template, "(pick a template)")
             self._force_3d = True
         now = time.monotonic()
+        self._update_3d(snap, now, replaying=replaying)
+        if now - self._last_status >= STATUS_PERIOD_S:
+            self._last_status = now
+            self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
+            st = snap.status.with_rates(self.rates_hz)
+            self.status_md.content = st.to_markdown()
+            self.teleop.update(st, snap)
+
+    def _update_3d(self, snap: Snapshot, now: float, *, replaying: bool) -> None:
+        """Update the 3D view at the chosen rate, and whenever the scene or the session's mode changes."""
+        if snap.status.mode != self._mode:  # run, pause, episode end, teleop: show the pose it happened at
+            self._mode, self._force_3d = snap.status.mode, True
         rate = SCENE_RATES.get(self.scene_rate.value, 0.0)
         if self.teleop.dragging or snap.teleop_active and not snap.teleop_at_goal:
             rate = max(rate, DRAG_SCENE_RATE)  # the browser redraws during a drag anyway; let the arm keep up
@@ -275,12 +292,6 @@ class LiveView:
             self._last_3d, self._force_3d = now, False
             self._count_3d += 1
             self._show_3d(snap, clouds=self._count_3d % CLOUD_EVERY == 1)
-        if now - self._last_status >= STATUS_PERIOD_S:
-            self._last_status = now
-            self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
-            st = snap.status.with_rates(self.rates_hz)
-            self.status_md.content = st.to_markdown()
-            self.teleop.update(st, snap)
 
     def _show_3d(self, snap: Snapshot, *, clouds: bool) -> None:
         """Robot, objects, frusta, the gizmo (and the point clouds), in one atomic update: one browser redraw."""

@@ -25,6 +25,7 @@ from app.scene3d import Scene3D
 from app.security import Access, access_for, announce, insecure_refusal, is_loopback
 from app.server import create_app
 from app.session import DEFAULT_MAX_STEPS, LiveSession, ScenarioChoice
+from app.view_settings import SOFTWARE_SCENE_RATE, default_scene_rate
 from obeyed_core.pipeline import GrounderConfig, PerceptionGrounder
 from obeyed_core.robot.urdf import write_robot_assets
 from obeyed_core.sim.world import SimWorld, WorldConfig, default_assets_dir
@@ -113,7 +114,8 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
                policy: str = "expert", episodes_dir: Path = Path("episodes"), size: tuple[int, int] = (360, 270),
                block: bool = True, scenario: ScenarioChoice | None = None,
                max_steps: int | None = None, dataset: Path | None = None, access: Access | None = None,
-               insecure: bool = False, token_generated: bool = False, eval_dir: Path | None = None) -> Studio:
+               insecure: bool = False, token_generated: bool = False, eval_dir: Path | None = None,
+               scene_rate: str | None = None) -> Studio:
     """Start the studio and print its URLs; with `block` wait for Ctrl-C (then stop), else return it running.
 
     Args:
@@ -129,6 +131,8 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
         insecure: allow a `host` beyond loopback although the viser port cannot check the token.
         eval_dir: the folder whose `obeyed eval paper` reports the Evaluation tab lists (default
             `evaluations` beside `episodes_dir`).
+        scene_rate: the "3D view rate" it starts with (default: `view_settings.default_scene_rate`, "off"
+            when a loopback-only studio renders on the CPU, where its browser draws WebGL in software).
     """
     refusal = insecure_refusal(host, insecure)
     if refusal:
@@ -144,7 +148,9 @@ def run_studio(*, host: str = "127.0.0.1", port: int = 8080, api_port: int | Non
     session, grounder = _start_session(vlm, policy, episodes_dir, size, scenario, max_steps)
     server = _start_viewer(host, port)
     shown_host = host or "0.0.0.0"  # the real bind address; 0.0.0.0 = every interface of this machine
-    live, rollouts = _build_tabs(server, session, episodes_dir, dataset, eval_dir,
+    if scene_rate is None:
+        scene_rate = default_scene_rate(software_rendering=session.world.renders_in_software, loopback=is_loopback(host))
+    live, rollouts = _build_tabs(server, session, episodes_dir, dataset, eval_dir, scene_rate,
                                  masks_url=f"http://{shown_host}:{api_port}/annotate")
     state = _LateState(episodes_dir)
     api, api_thread = _start_api(state, host, api_port, access, (replay_router(rollouts, f"http://{shown_host}:{port}"),))
@@ -189,12 +195,12 @@ def _start_viewer(host: str, port: int) -> viser.ViserServer:
 
 
 def _build_tabs(server: viser.ViserServer, session: LiveSession, episodes_dir: Path, dataset: Path | None,
-                eval_dir: Path | None, *, masks_url: str) -> tuple[LiveView, RolloutBrowser]:
+                eval_dir: Path | None, scene_rate: str, *, masks_url: str) -> tuple[LiveView, RolloutBrowser]:
     """The 3D robot and the Live, Rollouts, Evaluation and Masks tabs, in that order."""
     urdf = write_robot_assets(session.world.config.assets_dir or default_assets_dir())
     scene = Scene3D(server, urdf)
     tabs = server.gui.add_tab_group()
-    live = LiveView(server, session, scene, tabs)
+    live = LiveView(server, session, scene, tabs, scene_rate=scene_rate)
     rollouts = RolloutBrowser(server, episodes_dir, tabs, dataset=dataset, views=live.views, scene=scene)
     session.on_episode_end.append(lambda _p, _o: None if rollouts.refresh() else None)  # on the event thread
     EvaluationTab(server, default_eval_dir(episodes_dir) if eval_dir is None else Path(eval_dir), tabs,
@@ -212,3 +218,7 @@ def _print_urls(studio: Studio, grounder: PerceptionGrounder) -> None:
     print(f"  masks: {studio.api_url}/annotate")
     print(f"  API: {studio.api_url}/api/status  {studio.api_url}/api/episodes  {studio.api_url}/healthz")
     print(f"  episodes: {studio.episodes_dir.resolve()}")
+    if studio.live.scene_rate.value == SOFTWARE_SCENE_RATE:
+        print(f"  3D view: updated when the run stops, not while it runs: the cameras render in software "
+              f"({studio.session.world.render_device}), so a browser on this machine draws WebGL on the same cores "
+              f"(pick a \"3D view rate\" in the Live tab, or start with --scene-rate)")

@@ -123,6 +123,16 @@ def render_shapes(parts: tuple[MeshPart, ...], *, roughness: float = 0.6) -> lis
 _RENDER_FAILURE: str | None = None
 
 
+#: Renderer names that mean the pictures are rasterised on the CPU (Mesa's lavapipe reports "llvmpipe").
+SOFTWARE_RENDERERS = ("llvmpipe", "lavapipe", "softpipe", "swiftshader")
+
+
+def is_software_renderer(device_name: str) -> bool:
+    """Whether a render device's name is one of the CPU rasterisers (no GPU draws for it)."""
+    name = device_name.lower()
+    return any(s in name for s in SOFTWARE_RENDERERS)
+
+
 def new_scene() -> sapien.Scene:
     global _RENDER_FAILURE
     if _RENDER_FAILURE is not None:

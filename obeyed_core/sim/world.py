@@ -110,6 +110,16 @@ class SimWorld:
         self.set_camera_size(cfg.width, cfg.height)
         self._rebuild_lut()
 
+    @property
+    def render_device(self) -> str:
+        """The name of the device that renders the cameras, e.g. "llvmpipe (LLVM 15.0.6, 256 bits)"."""
+        return str(self.scene.render_system.device.name)
+
+    @property
+    def renders_in_software(self) -> bool:
+        """Whether the cameras are rasterised on the CPU: this machine has no GPU that SAPIEN can use."""
+        return scene.is_software_renderer(self.render_device)
+
     # ------------------------------------------------------------------------------------------- building
     def _build_robot(self) -> None:
         rig = load_robot(self.scene, Path(self.config.assets_dir or default_assets_dir()))

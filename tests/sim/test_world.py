@@ -12,7 +12,7 @@ from obeyed_core.robot.ur10e import Q_HOME, fk_tcp, fk_wristcam
 from obeyed_core.sim.camera_model import base_camera_look_at, project_points
 from obeyed_core.sim.objects import ALL_OBJECTS, BIN_NAME
 from obeyed_core.sim.scenarios import sample_scenario
-from obeyed_core.sim.scene import ID_BACKGROUND, object_id, stable_segmentation_ids
+from obeyed_core.sim.scene import ID_BACKGROUND, is_software_renderer, object_id, stable_segmentation_ids
 from obeyed_core.sim.world import SimWorld
 from obeyed_core.types import CameraFrame
 
@@ -239,3 +239,14 @@ def test_minimal_shader_draws_the_same_pixels_as_sapiens_own(sim_world: SimWorld
     finally:
         sim_world.scene.remove_entity(ref["base"].entity)
         wrist_link.remove_component(ref["wrist"])
+
+
+def test_a_cpu_rasteriser_is_told_from_a_gpu_by_its_device_name(sim_world: SimWorld) -> None:
+    """The studio starts without live 3D updates when its cameras render in software (see app.view_settings):
+    Mesa's lavapipe names itself "llvmpipe", and a GPU's name mentions none of the CPU rasterisers."""
+    assert is_software_renderer("llvmpipe (LLVM 15.0.6, 256 bits)")
+    assert is_software_renderer("SwiftShader Device (Subzero)")
+    assert not is_software_renderer("NVIDIA GeForce RTX 4090")
+    assert not is_software_renderer("AMD Radeon Pro W7900 (RADV NAVI31)")
+    assert sim_world.render_device  # what SAPIEN reports for the device it renders on
+    assert sim_world.renders_in_software == is_software_renderer(sim_world.render_device)

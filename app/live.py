@@ -42,6 +42,8 @@ DRAG_SCENE_RATE = 5.0  # while the operator drags the gizmo or the arm is moving
 CLOUD_EVERY = 2  # 3D updates between point-cloud updates
 STATUS_PERIOD_S = 0.5  # status text refresh
 THUMB_EVERY = 4  # 3D updates between frustum thumbnails
+#: The status line while a policy runs with no live 3D updates: the 3D view shows where the run started.
+HELD_3D_NOTE = "\n3D view: held at the pose this run started from (3D view rate: off)  "
 POLICY_CHOICES = ("expert", "grounded-geometric", "openpi:HOST:PORT")
 SEGMENTER_CHOICES = ("sim", "tabletop", "yolo:PATH")
 NoticeColor = Literal["red", "green", "blue"]  # the notification colours the studio uses (viser names)
@@ -274,7 +276,8 @@ class LiveView:
             self._last_status = now
             self.rates_hz = {v: round(p.rate.rate(), 2) for v, p in self.panels.items()}
             st = snap.status.with_rates(self.rates_hz)
-            self.status_md.content = st.to_markdown()
+            held = snap.status.mode == "running" and SCENE_RATES.get(self.scene_rate.value) == 0.0
+            self.status_md.content = st.to_markdown() + (HELD_3D_NOTE if held else "")
             self.teleop.update(st, snap)
 
     def _update_3d(self, snap: Snapshot, now: float, *, replaying: bool) -> None:

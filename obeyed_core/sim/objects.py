@@ -301,7 +301,8 @@ def mesh_parts(mesh: trimesh.Trimesh) -> tuple[MeshPart, ...]:
 class ObjectGeometry:
     """All the world and the 3D view build an object from. Arrays are read-only."""
 
-    collision: tuple[np.ndarray, ...]  # each convex part's vertices, object frame
+    collision: tuple[np.ndarray, ...]  # each convex part's vertices, object frame, float32 (what PhysX takes)
+    hull_points: np.ndarray  # all the convex parts' vertices together, object frame, float64 (for judging)
     volume: float  # of the convex parts together, m^3
     parts: tuple[MeshPart, ...]  # the visual mesh, one part per colour
     center: np.ndarray  # the visual mesh's bounding-box centre, object frame
@@ -312,11 +313,12 @@ def object_geometry(spec: ObjectSpec) -> ObjectGeometry:
     """`spec`'s geometry, built once per process: the hulls, the colour split and the smooth normals take
     ~0.15 s per object, which every scenario reset would otherwise pay again for the same objects."""
     hulls = object_collision(spec)
-    collision = tuple(_read_only(h.vertices, np.float64) for h in hulls)
+    collision = tuple(_read_only(h.vertices, np.float32) for h in hulls)
+    hull_points = _read_only(np.concatenate([h.vertices for h in hulls]), np.float64)
     volume = sum(float(h.volume) for h in hulls)
     mesh = _painted(spec, hulls)
     lo, hi = mesh.bounds
-    return ObjectGeometry(collision, volume, mesh_parts(mesh), _read_only((lo + hi) / 2.0, np.float64))
+    return ObjectGeometry(collision, hull_points, volume, mesh_parts(mesh), _read_only((lo + hi) / 2.0, np.float64))
 
 
 def _read_only(a: np.ndarray, dtype: type) -> np.ndarray:

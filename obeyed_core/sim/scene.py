@@ -203,8 +203,7 @@ def add_object(scene: sapien.Scene, spec: ObjectSpec, x: float, y: float, yaw: f
     geo = object_geometry(spec)
     material = sapien.physx.PhysxMaterial(spec.friction, spec.friction, 0.0)
     for vertices in geo.collision:
-        shape = sapien.physx.PhysxCollisionShapeConvexMesh(vertices.astype(np.float32), np.ones(3, np.float32),
-                                                            material)
+        shape = sapien.physx.PhysxCollisionShapeConvexMesh(vertices, np.ones(3, np.float32), material)
         shape.set_density(spec.mass / geo.volume)
         body.attach(shape)
     render = sapien.render.RenderBodyComponent()
@@ -214,7 +213,7 @@ def add_object(scene: sapien.Scene, spec: ObjectSpec, x: float, y: float, yaw: f
     entity.add_component(render)
     entity.set_pose(sapien.Pose([x, y, SPAWN_LIFT], [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]))
     scene.add_entity(entity)
-    return ObjectState(spec, entity, geo.center.copy(), np.concatenate(geo.collision))
+    return ObjectState(spec, entity, geo.center, geo.hull_points)
 
 
 def add_decoration(scene: sapien.Scene, mesh: trimesh.Trimesh, pose: np.ndarray) -> tuple[sapien.Entity, int]:

@@ -218,7 +218,7 @@ def _print_urls(studio: Studio, grounder: PerceptionGrounder) -> None:
     print(f"  masks: {studio.api_url}/annotate")
     print(f"  API: {studio.api_url}/api/status  {studio.api_url}/api/episodes  {studio.api_url}/healthz")
     print(f"  episodes: {studio.episodes_dir.resolve()}")
-    if studio.live.scene_rate.value == SOFTWARE_SCENE_RATE:
+    if studio.live.scene_rate.value == SOFTWARE_SCENE_RATE and studio.session.world.renders_in_software:
         print(f"  3D view: updated when the run stops, not while it runs: the cameras render in software "
               f"({studio.session.world.render_device}), so a browser on this machine draws WebGL on the same cores "
               f"(pick a \"3D view rate\" in the Live tab, or start with --scene-rate)")

@@ -3,6 +3,7 @@ stops, so a browser that gets no live 3D updates (a GPU-less one) still sees whe
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -50,3 +51,24 @@ def test_a_studio_sharing_a_gpu_less_machine_with_its_browser_starts_without_liv
 def test_an_unknown_3d_view_rate_is_refused_with_the_choices() -> None:
     with pytest.raises(ValueError, match="expected one of"):
         LiveView(None, None, None, None, scene_rate="3 Hz")  # type: ignore[arg-type]
+
+
+def _studio(rate: str, device: str) -> SimpleNamespace:
+    from obeyed_core.sim.scene import is_software_renderer
+
+    world = SimpleNamespace(render_device=device, renders_in_software=is_software_renderer(device))
+    return SimpleNamespace(url="http://127.0.0.1:8080", api_url="http://127.0.0.1:8081", episodes_dir=Path("episodes"),
+                           live=SimpleNamespace(scene_rate=SimpleNamespace(value=rate)),
+                           session=SimpleNamespace(world=world, status=SimpleNamespace(policy="scripted expert")))
+
+
+def test_the_start_up_lines_give_software_rendering_as_the_reason_only_when_it_is(capsys: pytest.CaptureFixture) -> None:
+    from app.studio import _print_urls
+
+    grounder = SimpleNamespace(vlm_label="sim oracle")
+    _print_urls(_studio("off", "llvmpipe (LLVM 15.0.6, 256 bits)"), grounder)  # type: ignore[arg-type]
+    assert "render in software (llvmpipe" in capsys.readouterr().out
+    _print_urls(_studio("off", "NVIDIA GeForce RTX 4090"), grounder)  # type: ignore[arg-type]  # --scene-rate off
+    assert "software" not in capsys.readouterr().out
+    _print_urls(_studio("1 Hz", "llvmpipe (LLVM 15.0.6, 256 bits)"), grounder)  # type: ignore[arg-type]
+    assert "3D view" not in capsys.readouterr().out
